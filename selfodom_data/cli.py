@@ -1,0 +1,40 @@
+"""``selfodom-data``: build, synth, label, report, inspect. Thin: options in, library calls out.
+
+Each command lives in ``selfodom_data/commands/<name>.py`` and registers itself on the apps below;
+heavy libraries (open3d, torch, h5py, pykitti) are imported inside the command functions so that
+``--help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+
+import typer
+
+app = typer.Typer(help="SelfOdom data toolkit: raw datasets -> windowed zarr shards with metric pseudo depth.",
+                  no_args_is_help=True, add_completion=False, pretty_exceptions_show_locals=False)
+build_app = typer.Typer(help="Build shards from a raw dataset.", no_args_is_help=True)
+synth_app = typer.Typer(help="Write synthetic datasets in the exact raw layout (known ground truth).",
+                        no_args_is_help=True)
+app.add_typer(build_app, name="build")
+app.add_typer(synth_app, name="synth")
+
+
+def fail(msg: str, code: int = 1) -> None:
+    """Print a one-line error and exit (used by every command for bad input)."""
+    typer.secho(f"error: {msg}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(code)
+
+
+def _register() -> None:
+    from selfodom_data import commands
+
+    for mod in sorted(m.name for m in pkgutil.iter_modules(commands.__path__)):
+        importlib.import_module(f"selfodom_data.commands.{mod}")
+
+
+_register()
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

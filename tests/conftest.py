@@ -1,0 +1,28 @@
+"""Shared fixtures: the real KITTI sample (skipped when absent) and tiny synthetic data."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+REAL_DATA = Path(os.environ.get("SELFODOM_REAL_DATA", REPO.parent / "shared" / "real_data"))
+KITTI_RAW_SAMPLE = REAL_DATA / "kitti_raw_sample"
+ODOMETRY_POSES = REAL_DATA / "kitti_odometry_poses"
+
+
+@pytest.fixture(scope="session")
+def kitti_raw_sample() -> Path:
+    """Root of the real KITTI raw sample (drive 2011_09_26_drive_0052 + OXTS of 0033/0034)."""
+    if not (KITTI_RAW_SAMPLE / "2011_09_26" / "calib_cam_to_cam.txt").exists():
+        pytest.skip(f"real KITTI sample not found at {KITTI_RAW_SAMPLE}")
+    return KITTI_RAW_SAMPLE
+
+
+@pytest.fixture(scope="session")
+def odometry_poses() -> Path:
+    if not (ODOMETRY_POSES / "09.txt").exists():
+        pytest.skip(f"KITTI odometry poses not found at {ODOMETRY_POSES}")
+    return ODOMETRY_POSES
