@@ -438,7 +438,8 @@ class ShardStore:
     def label(self, name: str) -> zarr.Array:
         """A label array (``eps``, ``eps_valid``, ``pseudo_depth``)."""
         if not self.has_labels:
-            self.label_attrs  # raises with the message
+            raise ShardError(f"{self.path}: no pseudo labels (run `selfodom-data label SHARDS "
+                             f"--depth-model depth.ts`)")
         return self.array(f"{LABELS_GROUP}/{name}")
 
     # windows -----------------------------------------------------------------------------------------
