@@ -12,7 +12,7 @@ import pkgutil
 
 import typer
 
-app = typer.Typer(help="SelfOdom data toolkit: raw datasets -> windowed zarr shards with metric pseudo labels.",
+app = typer.Typer(help="SelfOdom data toolkit: raw datasets -> zarr shards with metric pseudo labels.",
                   no_args_is_help=True, add_completion=False, pretty_exceptions_show_locals=False)
 build_app = typer.Typer(help="Build shards from a raw dataset.", no_args_is_help=True)
 synth_app = typer.Typer(help="Write synthetic datasets in the exact raw layout (known ground truth).",
