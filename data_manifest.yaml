@@ -32,14 +32,28 @@ kitti:
 mvsec:
   camera: davis/left
   output_size: {width: 346, height: 260}
-  frame_rate_hz: 20
-  # Filled in by the MVSEC builder issue: usable frame ranges (GT-depth frame indices) and hood rows.
+  frame_rate_hz: 20         # frame clock = GT depth stamps (davis/left/depth_image_rect_ts, ~20 Hz)
+  # Nominal IMU rates (DAVIS MPU-6150 1 kHz, VI-Sensor ADIS16488 200 Hz); an IMU interval is invalid when a
+  # gap between samples exceeds imu_max_gap_periods nominal periods (5 ms / 25 ms).
+  imu_rate_hz: {davis: 1000, visensor: 200}
+  imu_max_gap_periods: 5
+  # Car hood: raw (distorted) DAVIS rows >= 190 (EV-FlowNet zeroes errors for rows >= 190 on outdoor
+  # sequences). [start, stop) at 346x260; the builder maps it through the rectification and stores the
+  # rectified, resized range as shard attr hood_rows. The hood stays in the images.
+  hood_rows_raw: [190, 260]
+  # Usable GT-depth frame ranges, inclusive [start, end] (0-based indices into depth_image_rect). Numbers:
+  # FRAMES_FILTER of a public MVSEC stereo-depth loader (reference notes section 4), read as Python
+  # range(start, stop) -> end = stop - 1: the loader's 'train' filter for our train sequences (it skips
+  # the parked start of outdoor_day: 500 frames = 25 s), its 'test' filter for outdoor_night3.
+  # Source tuples: day1 train (500, 5135), day2 train (500, 12000), night1/2 train (50, 5133) (50, 5497),
+  # night3 test (25, 5429). Ranges are clamped to the frames a file has. Synthetic files (root attr
+  # selfodom_synthetic) are never trimmed.
   sequences:
-    outdoor_day1: {scene: outdoor_day, split: train}
-    outdoor_day2: {scene: outdoor_day, split: train}
-    outdoor_night1: {scene: outdoor_night, split: train}
-    outdoor_night2: {scene: outdoor_night, split: train}
-    outdoor_night3: {scene: outdoor_night, split: test}
+    outdoor_day1: {scene: outdoor_day, split: train, start: 500, end: 5134}
+    outdoor_day2: {scene: outdoor_day, split: train, start: 500, end: 11999}
+    outdoor_night1: {scene: outdoor_night, split: train, start: 50, end: 5132}
+    outdoor_night2: {scene: outdoor_night, split: train, start: 50, end: 5496}
+    outdoor_night3: {scene: outdoor_night, split: test, start: 25, end: 5428}
   splits:
     train: [outdoor_day1, outdoor_day2, outdoor_night1, outdoor_night2]
     test: [outdoor_night3]

@@ -1,0 +1,65 @@
+"""``selfodom-data build mvsec ROOT --out SHARDS``: thin wrapper over ``selfodom_data.build_mvsec``."""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from pathlib import Path
+
+import typer
+
+from selfodom_data.cli import build_app, fail
+
+
+class PoseSource(StrEnum):
+    pose = "pose"
+    odometry = "odometry"
+
+
+class LidarSource(StrEnum):
+    depth = "depth"
+    scans = "scans"
+
+
+class ImuSource(StrEnum):
+    davis = "davis"
+    visensor = "visensor"
+
+
+@build_app.command("mvsec")
+def build_mvsec_cmd(
+    root: Path = typer.Argument(..., help="Folder with <seq>_data.hdf5, <seq>_gt.hdf5 and the calibration "
+                                          "(camchain-imucam-<scene>.yaml or <scene>_calib.zip)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Shard root (SHARDS/mvsec/<seq>.zarr + index.json)."),
+    sequence: list[str] = typer.Option(None, "--sequence", "-s",
+                                       help="Sequence, e.g. outdoor_night3 (repeatable; default: every "
+                                            "manifest sequence present)."),
+    width: int = typer.Option(None, help="Output width in pixels (default: manifest, 346)."),
+    height: int = typer.Option(None, help="Output height in pixels (default: manifest, 260)."),
+    calib: Path = typer.Option(None, help="Calibration yaml or <scene>_calib.zip (default: found in ROOT)."),
+    pose_source: PoseSource = typer.Option(PoseSource.pose, "--pose-source",
+                                           help="davis/left/pose (Cartographer) or odometry (LOAM)."),
+    lidar_source: LidarSource = typer.Option(LidarSource.depth, "--lidar-source",
+                                             help="lidar_depth from depth_image_rect or velodyne/scans."),
+    imu: ImuSource = typer.Option(ImuSource.davis, "--imu", help="davis/left/imu (1 kHz) or visensor/imu."),
+    all_frames: bool = typer.Option(False, "--all-frames", help="Do not trim to the manifest frame range."),
+    depth_model: Path = typer.Option(None, "--depth-model",
+                                     help="TorchScript depth model: label every store after building."),
+    workers: int = typer.Option(1, help="Sequences built at once, one process each."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Rebuild sequences that are already complete."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars."),
+) -> None:
+    """Build windowed zarr shards from MVSEC HDF5 files (rectified DAVIS-left grey, depth, IMU, poses)."""
+    from selfodom_data.build_mvsec import build_mvsec
+    from selfodom_data.manifest import load_manifest
+    from selfodom_data.mvsec import MvsecError
+    from selfodom_data.shards import ShardError
+
+    size = load_manifest()["mvsec"]["output_size"]
+    try:
+        build_mvsec(root, out, sequences=sequence or None, width=width or int(size["width"]),
+                    height=height or int(size["height"]), calib=calib, pose_source=pose_source.value,
+                    imu=imu.value, lidar="depth_rect" if lidar_source == LidarSource.depth else "scans",
+                    frames="all" if all_frames else "manifest", depth_model=depth_model, overwrite=overwrite,
+                    workers=workers, progress=progress)
+    except (MvsecError, ShardError, FileExistsError, ValueError) as e:
+        fail(str(e))
