@@ -1,0 +1,66 @@
+"""``selfodom-data label SHARDS --depth-model depth.ts``: ε and metric pseudo depth into every store."""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from pathlib import Path
+
+import typer
+
+from selfodom_data.cli import app, fail
+
+
+class Device(StrEnum):
+    cpu = "cpu"
+    cuda = "cuda"
+
+
+class Output(StrEnum):
+    depth = "depth"
+    disparity = "disparity"
+
+
+class EpsMode(StrEnum):
+    frame = "frame"
+    sequence = "sequence"
+
+
+@app.command("label")
+def label_cmd(
+    shards: Path = typer.Argument(..., help="SHARDS root (with index.json)."),
+    depth_model: Path = typer.Option(..., "--depth-model", help="TorchScript depth model file."),
+    sequence: list[str] | None = typer.Option(None, "--sequence", help="Only this sequence (repeatable)."),
+    batch_size: int = typer.Option(8, "--batch-size", min=1),
+    device: Device = typer.Option(Device.cpu, "--device"),
+    output: Output = typer.Option(Output.depth, "--output", help="What the model returns."),
+    eps_mode: EpsMode = typer.Option(EpsMode.frame, "--eps-mode", help="Per-frame ε, or one per sequence."),
+    min_points: int = typer.Option(200, "--min-points", min=1,
+                                   help="Fewer LIDAR pixels -> frame takes the sequence median (flagged)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Relabel even if the same model labelled it."),
+    progress: bool = typer.Option(True, "--progress/--no-progress"),
+) -> None:
+    """Run a depth model over the shards and store eps, eps_valid and pseudo_depth (float32 metres)."""
+    import warnings
+
+    from selfodom_data.labels import BadDepthWarning, LabelError, label_shards
+    from selfodom_data.shards import ShardError
+
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", BadDepthWarning)
+            results = label_shards(shards, depth_model, sequence or None, batch_size=batch_size,
+                                   device=device.value, output=output.value, eps_mode=eps_mode.value,
+                                   min_points=min_points, overwrite=overwrite, progress=progress)
+    except (ShardError, LabelError) as e:
+        fail(str(e))
+    for w in caught:
+        typer.secho(f"warning: {w.message}", fg=typer.colors.YELLOW, err=True)
+    for r in results:
+        name = f"{r.dataset}/{r.sequence}"
+        if r.skipped:
+            typer.echo(f"{name}: skipped, labels from {r.model_file} ({r.model_sha256[:12]}) with the same "
+                       f"settings exist (--overwrite to redo)")
+        else:
+            typer.echo(f"{name}: {r.n_frames} frames, sequence ε {r.sequence_eps:.4g}, "
+                       f"flagged {r.n_flagged}, bad depth values {r.n_bad_pixels}, "
+                       f"{r.frames_per_s:.1f} frames/s")

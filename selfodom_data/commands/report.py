@@ -1,0 +1,57 @@
+"""``selfodom-data report SHARDS``: ε μ/σ table per sequence and split (+ JSON, PNG)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from selfodom_data.cli import app, fail
+from selfodom_data.commands.label import Device, EpsMode, Output
+
+
+@app.command("report")
+def report_cmd(
+    shards: Path = typer.Argument(..., help="SHARDS root (with index.json)."),
+    json_file: Path | None = typer.Option(None, "--json", help="Write the same numbers as JSON."),
+    plot: Path | None = typer.Option(None, "--plot", help="PNG: ε histogram per sequence and ε over time."),
+    depth_model: Path | None = typer.Option(None, "--depth-model",
+                                            help="Compute ε with this TorchScript model (writes no labels)."),
+    sequence: list[str] | None = typer.Option(None, "--sequence", help="Only this sequence (repeatable)."),
+    split: str | None = typer.Option(None, "--split", help="Only sequences of this split."),
+    batch_size: int = typer.Option(8, "--batch-size", min=1),
+    device: Device = typer.Option(Device.cpu, "--device"),
+    output: Output = typer.Option(Output.depth, "--output"),
+    eps_mode: EpsMode = typer.Option(EpsMode.frame, "--eps-mode"),
+    min_points: int = typer.Option(200, "--min-points", min=1),
+    progress: bool = typer.Option(True, "--progress/--no-progress"),
+) -> None:
+    """Scale factor statistics: frames, LIDAR returns, ε μ σ median min max, flagged, outliers."""
+    import sys
+
+    from rich.console import Console
+
+    from selfodom_data import report as rp
+    from selfodom_data.labels import LabelError
+    from selfodom_data.shards import ShardError
+
+    try:
+        rep = rp.report_shards(shards, sequences=sequence or None, split=split, depth_model=depth_model,
+                            batch_size=batch_size, device=device.value, output=output.value,
+                            eps_mode=eps_mode.value, min_points=min_points, progress=progress)
+    except (ShardError, LabelError, rp.ReportError) as e:
+        fail(str(e))
+    console = Console(width=None if sys.stdout.isatty() else 200)
+    for t in rp.report_tables(rep):
+        console.print(t)
+    if rep.missing_labels:
+        typer.secho(f"note: no labels in {', '.join(rep.missing_labels)}; {rp.LABEL_HINT}",
+                    fg=typer.colors.YELLOW, err=True)
+    for s in rep.sequences:
+        if s.stats["bad_depth"]:
+            typer.secho(f"warning: {s.name}: {s.stats['bad_depth']} NaN/inf or non-positive model depth "
+                        f"values (excluded from the medians)", fg=typer.colors.YELLOW, err=True)
+    if json_file is not None:
+        typer.echo(f"wrote {rp.write_json(rep, json_file)}")
+    if plot is not None:
+        typer.echo(f"wrote {rp.plot_report(rep, plot)}")
