@@ -35,12 +35,13 @@ def _errors() -> tuple[type[BaseException], ...]:
     return (TrajectoryFormatError, DepthInputError, ShardError, ValueError, FileNotFoundError)
 
 
-@app.command("kitti-odom")
+@app.command("kitti-odom", context_settings={"allow_extra_args": True})
 def kitti_odom(
+    ctx: typer.Context,
     pred_dir: Path = typer.Argument(..., help="folder with <sequence>.txt (KITTI format, 12 numbers/line)"),
     gt_dir: Path = typer.Argument(..., help="folder with the ground truth <sequence>.txt (e.g. poses/)"),
     sequences: list[str] = typer.Option(None, "--sequences", "-s",
-                                        help="sequences, e.g. -s 09 -s 10 or -s 09,10 (default: all pairs)"),
+                                        help="sequences: --sequences 09 10, -s 09 -s 10 or -s 09,10 (default: all)"),
     align: str = typer.Option("none", help="none (devkit, headline) | scale | 7dof (diagnostics)"),
     json_file: Path = typer.Option(None, "--json", help="write all numbers to this JSON file"),
     plot_dir: Path = typer.Option(None, "--plot-dir", help="write x-z trajectory and error-vs-length PNGs"),
@@ -49,6 +50,12 @@ def kitti_odom(
     """KITTI odometry devkit metric (t_rel %, r_rel deg/100m over 100..800 m segments), ATE, RPE."""
     from selfodom_model.evaluate import runner, tables
 
+    extra = [a for a in ctx.args if not a.startswith("-")]
+    if len(extra) != len(ctx.args):
+        fail(f"unexpected arguments {ctx.args}")
+    if extra and not sequences:
+        fail(f"unexpected arguments {extra} (sequence ids go after --sequences)")
+    sequences = list(sequences or []) + extra or None
     try:
         results, avg = runner.kitti_odometry_from_dirs(pred_dir, gt_dir, _split_list(sequences), align)
     except _errors() as e:

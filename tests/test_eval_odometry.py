@@ -280,7 +280,7 @@ def test_cli_kitti_odom_json_and_plots(tmp_path):
     for s, g in gts.items():
         write_kitti_poses(gt_dir / f"{s}.txt", g)
         write_kitti_poses(pred_dir / f"{s}.txt", scaled(g, 1.05))
-    res = CliRunner().invoke(app, ["kitti-odom", str(pred_dir), str(gt_dir), "--sequences", "09,10",
+    res = CliRunner().invoke(app, ["kitti-odom", str(pred_dir), str(gt_dir), "--sequences", "09", "10",
                                    "--json", str(tmp_path / "r.json"), "--plot-dir", str(tmp_path / "plots"),
                                    "--markdown", str(tmp_path / "r.md")])
     assert res.exit_code == 0, res.output
