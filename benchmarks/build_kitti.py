@@ -1,0 +1,149 @@
+"""Benchmark of ``selfodom-data build kitti``: frames/s, time per stage, and the decode floor, in one run.
+
+    python benchmarks/build_kitti.py [--frames 24] [--real-root ../shared/real_data/kitti_raw_sample]
+
+Rows (all single process unless stated):
+- real sample (drive 0052, 20 frames of 1242x375) and one synthetic drive at full KITTI size (1242x375):
+  build frames/s, seconds per frame of each stage (read+decode, projection, resize, write), and the floor =
+  reading and decoding the same PNGs and .bin files alone (cv2.imread + the .bin read) on this machine.
+- ``--workers 2`` on two synthetic sequences against ``--workers 1`` (wall clock of the whole build).
+Goal (issue 2): build within 1.5x of the floor per core, workers=2 close to 2x on two sequences.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from selfodom_data.build_kitti import build_kitti
+from selfodom_data.kitti import open_drive, read_image, read_velodyne
+
+REAL = Path(__file__).resolve().parent.parent.parent / "shared" / "real_data" / "kitti_raw_sample"
+
+
+def make_long_raw(root: Path, real: Path, n: int, drives: list[str]) -> Path:
+    """Drives of ``n`` frames cycling through the 20 real frames of 0052 (symlinks), 10 Hz OXTS clock."""
+    import datetime as dt
+
+    src = real / "2011_09_26" / "2011_09_26_drive_0052_sync"
+    date_dir = root / "2011_09_26"
+    date_dir.mkdir(parents=True, exist_ok=True)
+    for f in ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt", "calib_imu_to_velo.txt"):
+        if not (date_dir / f).exists():
+            (date_dir / f).symlink_to(real / "2011_09_26" / f)
+    t0 = dt.datetime(2011, 9, 26, 14, 19, 35)
+    for name in drives:
+        sync = date_dir / f"{name}_sync"
+        if sync.exists():
+            continue
+        for sensor, ext in (("image_02", "png"), ("velodyne_points", "bin"), ("oxts", "txt")):
+            (sync / sensor / "data").mkdir(parents=True)
+            for i in range(n):
+                (sync / sensor / "data" / f"{i:010d}.{ext}").symlink_to(
+                    src / sensor / "data" / f"{i % 20:010d}.{ext}")
+        stamps = [(t0 + dt.timedelta(microseconds=103600 * i)).strftime("%Y-%m-%d %H:%M:%S.%f") + "000"
+                  for i in range(n)]
+        (sync / "oxts" / "timestamps.txt").write_text("\n".join(stamps) + "\n")
+    return root
+
+
+def floor_seconds(raw: Path, drive: str, repeats: int = 2) -> tuple[float, int]:
+    """Best-of-``repeats`` seconds to read + decode every PNG and .bin with every sensor (and the count)."""
+    d = open_drive(raw, drive)
+    frames, _ = d.select_frames()
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for f in frames:
+            read_image(d.image_files[int(f)])
+            read_velodyne(d.velo_files[int(f)])
+        best = min(best, time.perf_counter() - t0)
+    return best, len(frames)
+
+
+def timed_build(raw: Path, out: Path, drives: list[str], workers: int = 1, repeats: int = 2):
+    """Best-of-``repeats`` build (fresh output each time); returns (wall seconds, results of the best)."""
+    best, best_res = float("inf"), None
+    for _ in range(repeats):
+        shutil.rmtree(out, ignore_errors=True)
+        t0 = time.perf_counter()
+        res = build_kitti(raw, out, drives=drives, workers=workers, progress=False, summary=False)
+        wall = time.perf_counter() - t0
+        if wall < best:
+            best, best_res = wall, res
+    return best, best_res
+
+
+def stage_row(name: str, res, wall: float, floor: float, n: int) -> dict:
+    st = res.stages
+    per = {k: 1e3 * v / n for k, v in st.items()}
+    return {"case": name, "frames": n, "build f/s": n / wall, "floor f/s": n / floor,
+            "build/floor": wall / floor, "read+decode ms": per["read_decode"],
+            "projection ms": per["projection"], "resize ms": per["resize"], "write ms": per["write"],
+            "setup+imu+pose ms": per["setup"] + per["imu_pose"]}
+
+
+def print_table(rows: list[dict], title: str) -> None:
+    cols = list(rows[0])
+    print(f"\n{title}")
+    print("| " + " | ".join(cols) + " |")
+    print("|" + "|".join("---" for _ in cols) + "|")
+    for r in rows:
+        print("| " + " | ".join(f"{v:.2f}" if isinstance(v, float) else str(v) for v in r.values()) + " |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=24, help="frames per synthetic drive")
+    ap.add_argument("--real-root", type=Path, default=REAL)
+    ap.add_argument("--long", type=int, default=160, help="frames per sequence of the workers comparison")
+    ap.add_argument("--workdir", type=Path, default=None, help="keep the data here (default: a temp dir)")
+    args = ap.parse_args()
+    cv2.setNumThreads(1)  # per-core numbers
+    work = args.workdir or Path(tempfile.mkdtemp(prefix="bench_kitti_"))
+    rows, speed = [], []
+    try:
+        if (args.real_root / "2011_09_26" / "calib_cam_to_cam.txt").exists():
+            drive = "2011_09_26_drive_0052"
+            floor, n = floor_seconds(args.real_root, drive)
+            wall, res = timed_build(args.real_root, work / "real", [drive])
+            rows.append(stage_row("real 0052 1242x375 -> 832x256", res[0], wall, floor, n))
+        from selfodom_data.synth.kitti import write_kitti_raw
+
+        syn = work / "synth"
+        drives = ["2011_09_26_drive_9001", "2011_09_26_drive_9002"]
+        if not (syn / "2011_09_26" / f"{drives[1]}_sync").exists():
+            t0 = time.perf_counter()
+            write_kitti_raw(syn, drives=drives, n_frames=args.frames, overwrite=True)
+            print(f"synthetic drives written in {time.perf_counter() - t0:.1f} s")
+        floor, n = floor_seconds(syn, drives[0])
+        wall, res = timed_build(syn, work / "s1", drives[:1])
+        rows.append(stage_row("synthetic 1242x375 -> 832x256", res[0], wall, floor, n))
+        w1, _ = timed_build(syn, work / "w1", drives, workers=1)
+        w2, _ = timed_build(syn, work / "w2", drives, workers=2)
+        speed.append({"case": f"2 synthetic sequences x {n} frames", "workers=1 s": w1, "workers=2 s": w2,
+                      "speed-up": w1 / w2, "cpus": os.cpu_count() or 0})
+        if (args.real_root / "2011_09_26" / "calib_cam_to_cam.txt").exists():
+            long_drives = ["2011_09_26_drive_0152", "2011_09_26_drive_0153"]
+            raw = make_long_raw(work / "long", args.real_root, args.long, long_drives)
+            w1, _ = timed_build(raw, work / "l1", long_drives, workers=1)
+            w2, _ = timed_build(raw, work / "l2", long_drives, workers=2)
+            speed.append({"case": f"2 real-frame sequences x {args.long} frames", "workers=1 s": w1,
+                          "workers=2 s": w2, "speed-up": w1 / w2, "cpus": os.cpu_count() or 0})
+    finally:
+        if args.workdir is None:
+            shutil.rmtree(work, ignore_errors=True)
+    print_table(rows, "Build vs decode floor (single process, best of 2; ms are per frame)")
+    print_table(speed, "--workers 2 vs 1 (wall clock incl. process start, best of 2)")
+    print(f"\nnumpy {np.__version__}, opencv {cv2.__version__}")
+
+
+if __name__ == "__main__":
+    main()

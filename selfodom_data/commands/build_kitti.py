@@ -1,0 +1,45 @@
+"""``selfodom-data build kitti RAW_ROOT --out SHARDS``: thin wrapper over ``selfodom_data.build_kitti``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from selfodom_data.cli import build_app, fail
+
+
+@build_app.command("kitti")
+def build_kitti_cmd(
+    raw_root: Path = typer.Argument(..., help="KITTI raw root: <date>/<date>_drive_NNNN_sync/ folders."),
+    out: Path = typer.Option(..., "--out", "-o", help="Shard root (SHARDS/kitti/<seq>.zarr + index.json)."),
+    sequence: list[str] = typer.Option(None, "--sequence", "-s",
+                                       help="Odometry sequence id(s) of the manifest, e.g. 09 (repeatable)."),
+    drive: list[str] = typer.Option(None, "--drive", "-d",
+                                    help="Any raw drive, e.g. 2011_09_26_drive_0052: all frames, split "
+                                         "'unassigned' (repeatable)."),
+    width: int = typer.Option(None, help="Output width in pixels (default: manifest, 832)."),
+    height: int = typer.Option(None, help="Output height in pixels (default: manifest, 256)."),
+    window: int = typer.Option(None, help="Window length n in frames (default: manifest, 5)."),
+    imu_samples: int = typer.Option(None, help="IMU samples per frame interval m, endpoints included "
+                                               "(default: manifest, 11)."),
+    odometry_poses: Path = typer.Option(None, help="Folder with the official odometry poses/XX.txt "
+                                                   "(cam0) used as ground truth instead of OXTS."),
+    workers: int = typer.Option(1, help="Sequences built at once, one process each."),
+    overwrite: bool = typer.Option(False, help="Rebuild sequences that are already complete."),
+    depth_model: Path = typer.Option(None, help="TorchScript depth model: label every store after building."),
+    label_batch_size: int = typer.Option(8, help="Batch size of the labelling pass."),
+    progress: bool = typer.Option(True, help="Show progress bars."),
+) -> None:
+    """Build windowed zarr shards from KITTI raw drives (images, LIDAR depth, IMU, poses)."""
+    from selfodom_data.build_kitti import BuildError, build_kitti
+    from selfodom_data.calibration import KittiInputError
+    from selfodom_data.shards import ShardError
+
+    try:
+        build_kitti(raw_root, out, sequences=sequence or None, drives=drive or None, width=width,
+                    height=height, window=window, imu_samples=imu_samples, odometry_poses=odometry_poses,
+                    workers=workers, overwrite=overwrite, depth_model=depth_model,
+                    label_batch_size=label_batch_size, progress=progress)
+    except (KittiInputError, BuildError, ShardError, FileExistsError) as e:
+        fail(str(e))
