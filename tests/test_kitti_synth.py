@@ -18,9 +18,9 @@ from selfodom_data.shards import ShardStore, read_index
 
 DRIVE = "2011_09_26_drive_9001"  # a manifest synthetic drive (split train)
 SRC_W, SRC_H, OUT_W, OUT_H, N = 414, 125, 276, 84, 8
-# The synthetic renderer puts the centre of pixel c at u = c (0-based); the builder follows KITTI/monodepth2
-# (pixel c centred at u = c + 1, docs/conventions.md). So truth pixel c + 1 is the builder's pixel c.
-SYNTH_PIXEL_SHIFT = 1
+# Renderer and builder both follow KITTI/monodepth2 (0-based pixel c centred at u = c + 1,
+# docs/conventions.md), so truth pixel c is the builder's pixel c; a shift of 1 must be clearly worse.
+SYNTH_PIXEL_SHIFT = 0
 
 
 @pytest.fixture(scope="module")

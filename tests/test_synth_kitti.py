@@ -147,8 +147,9 @@ def test_lidar_lands_on_true_depth(ds, truth):
         X = np.c_[velo[:, :3], np.ones(len(velo))]
         uvw = X @ P.T
         front = uvw[:, 2] > 1.0
-        u = np.round(uvw[front, 0] / uvw[front, 2]).astype(int)
-        v = np.round(uvw[front, 1] / uvw[front, 2]).astype(int)
+        # KITTI's P_rect is 1-based: 0-based pixel c is centred at u = c + 1 (docs/conventions.md)
+        u = np.round(uvw[front, 0] / uvw[front, 2]).astype(int) - 1
+        v = np.round(uvw[front, 1] / uvw[front, 2]).astype(int) - 1
         z = uvw[front, 2]
         inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
         u, v, z = u[inside], v[inside], z[inside]
@@ -185,7 +186,7 @@ def test_lidar_matches_depth_subpixel(ds, truth):
         for P, tol in ((P_py, 1e-5), (P_rect, 2e-3)):
             uvw = X @ P.T
             uvw = uvw[uvw[:, 2] > 1.0]
-            uc, vc = uvw[:, 0] / uvw[:, 2], uvw[:, 1] / uvw[:, 2]
+            uc, vc = uvw[:, 0] / uvw[:, 2] - 1.0, uvw[:, 1] / uvw[:, 2] - 1.0  # 1-based -> 0-based
             inside = (uc >= 0) & (uc < W - 1) & (vc >= 0) & (vc < H - 1)
             d, ok = _interp_depth(truth["depth_cam2"][i], uc[inside], vc[inside])
             rel = np.abs(d[ok] - uvw[inside, 2][ok]) / uvw[inside, 2][ok]

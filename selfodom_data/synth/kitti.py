@@ -315,7 +315,12 @@ def drive_names(count: int, first: int = 9001) -> tuple[str, ...]:
 
 
 def _render_camera(world, T_world_cam: np.ndarray, K: np.ndarray, width: int, height: int):
-    return world.render_camera(T_world_cam, K, width, height)
+    """Render with KITTI's pixel convention: P_rect gives 1-based pixel coordinates (the devkit's MATLAB
+    heritage, followed by monodepth2's ``round(u) - 1``), so 0-based pixel c is centred at u = c + 1."""
+    K0 = np.array(K, dtype=np.float64, copy=True)
+    K0[0, 2] -= 1.0
+    K0[1, 2] -= 1.0
+    return world.render_camera(T_world_cam, K0, width, height)
 
 
 # ----------------------------------------------------------------------------------------- main entry
