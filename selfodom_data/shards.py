@@ -120,11 +120,18 @@ def _chunking(name: str, shape: tuple[int, ...]) -> dict[str, Any]:
     return {"chunks": tuple(max(1, s) for s in shape)}
 
 
+# Writers always use zarr's default codec pipeline: the optional zarrs pipeline writes the same data with
+# run-to-run differences in shard byte layout, and the format promises identical bytes for identical input.
+# (The pipeline is bound to an array object when it is created, so readers may still use zarrs.)
+WRITE_PIPELINE = "zarr.core.codec_pipeline.BatchedCodecPipeline"
+
+
 def _create(group: zarr.Group, name: str, shape: tuple[int, ...], dtype: str) -> zarr.Array:
-    return group.create_array(
-        name=name, shape=shape, dtype=dtype, compressors=ZstdCodec(level=3), fill_value=0,
-        **_chunking(name, shape),
-    )
+    with zarr.config.set({"codec_pipeline.path": WRITE_PIPELINE}):
+        return group.create_array(
+            name=name, shape=shape, dtype=dtype, compressors=ZstdCodec(level=3), fill_value=0,
+            **_chunking(name, shape),
+        )
 
 
 def _fsync_dir(path: Path) -> None:
