@@ -43,7 +43,8 @@ from selfodom_data.mvsec import (
     rectify_maps,
     scene_of,
 )
-from selfodom_data.pose_interp import change_body_frame, inside_span, interpolate_poses, relative_to_first
+from selfodom_data.pose_interp import inside_span, interpolate_poses
+from selfodom_data.poses import change_body_frame, rebase
 from selfodom_data.shards import (
     FRAMES_PER_SHARD,
     ShardWriter,
@@ -146,7 +147,7 @@ def rectified_poses(t_pose: np.ndarray, T_world_raw: np.ndarray, t_frames: np.nd
     ``T_world_rect = T_world_raw @ inv(T_rect_raw)``; then ``T_rect0_recti = inv(T_w_rect0) @ T_w_recti``.
     """
     T = interpolate_poses(t_pose, T_world_raw, t_frames)
-    return relative_to_first(change_body_frame(T, R_rect4))
+    return rebase(change_body_frame(T, R_rect4))
 
 
 SCAN_MIN_RANGE_M = 1.0  # returns closer than this to the Velodyne (the car's own roof) are ignored

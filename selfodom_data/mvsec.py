@@ -358,7 +358,7 @@ class MvsecCalibration:
 
     def T_cam0_visensor_imu(self) -> np.ndarray:
         """4x4 VI-Sensor IMU -> raw left DAVIS camera: ``inv(T_c1_c0) @ inv(T_c2_c1) @ T_c2_imu``."""
-        from selfodom_data.pose_interp import invert_se3
+        from selfodom_data.poses import se3_inv as invert_se3
 
         c1, c2 = self.cam("cam1"), self.cam("cam2")
         return invert_se3(c1.require("T_cn_cnm1")) @ invert_se3(c2.require("T_cn_cnm1")) @ c2.require(

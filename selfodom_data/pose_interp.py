@@ -135,31 +135,3 @@ def inside_span(t_src: np.ndarray, t_query: np.ndarray) -> np.ndarray:
     if len(t_src) == 0:
         return np.zeros(tq.shape, dtype=bool)
     return (tq >= t_src[0]) & (tq <= t_src[-1])
-
-
-def invert_se3(T: np.ndarray) -> np.ndarray:
-    """Inverse of rigid transforms (..., 4, 4) (transpose rotation, rotate-negate translation)."""
-    T = np.asarray(T, dtype=np.float64)
-    R = T[..., :3, :3]
-    t = T[..., :3, 3]
-    out = np.zeros_like(T)
-    Rt = np.swapaxes(R, -1, -2)
-    out[..., :3, :3] = Rt
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, t)
-    out[..., 3, 3] = 1.0
-    return out
-
-
-def relative_to_first(T_world_cam: np.ndarray) -> np.ndarray:
-    """Poses (N,4,4) re-based so the first is the identity: ``T_cam0_cami = inv(T_w_c0) @ T_w_ci``."""
-    T = np.asarray(T_world_cam, dtype=np.float64)
-    return invert_se3(T[0])[None] @ T
-
-
-def change_body_frame(T_world_old: np.ndarray, T_new_old: np.ndarray) -> np.ndarray:
-    """Poses of frame ``old`` (...,4,4) -> poses of a rigidly attached frame ``new``.
-
-    ``T_world_new = T_world_old @ inv(T_new_old)``; ``T_new_old`` maps points in ``old`` to ``new``
-    (for MVSEC: the 4x4 rectification rotation maps raw-camera points to rectified-camera points).
-    """
-    return np.asarray(T_world_old, dtype=np.float64) @ invert_se3(T_new_old)

@@ -118,7 +118,7 @@ def test_depth_agrees_with_renderer(day, truth):
 
 
 def test_pose_agrees_with_truth_in_rectified_frame(day, truth):
-    from selfodom_data.pose_interp import invert_se3
+    from selfodom_data.poses import se3_inv as invert_se3
 
     fi = day["frame_index"]
     T = truth["T_world_rect_gt"][fi]
@@ -136,7 +136,7 @@ def test_odometry_source_matches_truth_exactly(root, tmp_path, truth):
     out = tmp_path / "s"
     build_mvsec(root, out, [DAY], pose_source="odometry", progress=False, summary=False)
     st = ShardStore(out / "mvsec" / f"{DAY}.zarr")
-    from selfodom_data.pose_interp import invert_se3
+    from selfodom_data.poses import se3_inv as invert_se3
 
     T = truth["T_world_rect_gt"][st["frame_index"]]
     np.testing.assert_allclose(st["pose"], invert_se3(T[0])[None] @ T, atol=1e-6)

@@ -5,15 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from selfodom_data.pose_interp import (
-    change_body_frame,
-    interpolate_poses,
-    invert_se3,
-    quat_to_rotmat,
-    relative_to_first,
-    rotmat_to_quat,
-    slerp,
-)
+from selfodom_data.pose_interp import interpolate_poses, quat_to_rotmat, rotmat_to_quat, slerp
+from selfodom_data.poses import change_body_frame
+from selfodom_data.poses import rebase as relative_to_first
+from selfodom_data.poses import se3_inv as invert_se3
 
 
 def rot_axis_angle(axis, angle) -> np.ndarray:

@@ -153,7 +153,7 @@ def _rz(a: float) -> np.ndarray:
 
 
 def _inv(T: np.ndarray) -> np.ndarray:
-    from selfodom_data.pose_interp import invert_se3
+    from selfodom_data.poses import se3_inv as invert_se3
 
     return invert_se3(T)
 
