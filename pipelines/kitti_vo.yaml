@@ -1,0 +1,31 @@
+# SelfOdom on KITTI, visual only (VO ablation: no IMU branch; the attention gate acts on the visual feature).
+# selfodom-train SHARDS --config pipelines/kitti_vo.yaml --out runs/kitti_vo  [key=value ...]
+dataset: kitti
+split: train
+window: 5                 # n frames per window
+# height/width: unset = shard resolution (832x256 by default)
+batch_size: 4
+epoch_size: 1000          # random training windows per epoch
+workers: 4
+use_imu: false
+imu_frame: camera         # IMU rotated into the camera frame with T_cam_imu
+attention: true
+lstm: true
+bidirectional: true       # 2 x 1024 = the paper's 2048-d pose-LSTM output
+pose_hidden: 1024
+stage: all                # coarse (PoseNet on metric pseudo depth) then fine
+epochs_depth_pretrain: 100
+epochs_coarse: 50         # paper: until the pose scale is recovered, 30-100
+epochs_fine: 60           # paper: about 50-90
+lr_depth_pretrain: 1.0e-4
+lr_coarse: 1.0e-4
+lr_fine: 1.0e-5
+betas: [0.9, 0.999]
+lambda_pho: 1.0           # lambda3
+lambda_gc: 0.5            # lambda4
+lambda_refine: 1.0        # lambda5
+lambda_smooth: 0.1        # lambda6
+augment: true
+seed: 0
+device: auto
+bf16: true

@@ -1,0 +1,33 @@
+# SelfOdom on MVSEC (DAVIS left, grey repeated to 3 channels), visual-inertial, night robustness.
+# selfodom-train SHARDS --config pipelines/mvsec_vio.yaml --out runs/mvsec_vio  [key=value ...]
+dataset: mvsec
+split: train
+window: 5
+# height/width: unset = shard resolution (346x260); DepthNet and PoseNet accept any size
+batch_size: 4
+epoch_size: 1000
+workers: 4
+use_imu: true             # DAVIS IMU (1 kHz) resampled to m samples per 20 Hz frame interval
+imu_frame: camera
+attention: true
+lstm: true
+bidirectional: true
+pose_hidden: 1024
+stage: all
+epochs_depth_pretrain: 100
+epochs_coarse: 50
+epochs_fine: 60
+lr_depth_pretrain: 1.0e-4
+lr_coarse: 1.0e-4
+lr_fine: 1.0e-5
+betas: [0.9, 0.999]
+lambda_pho: 1.0
+lambda_gc: 0.5
+lambda_refine: 1.0
+lambda_smooth: 0.1
+min_depth: 0.1
+max_depth: 100.0
+augment: true
+seed: 0
+device: auto
+bf16: true

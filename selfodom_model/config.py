@@ -1,0 +1,266 @@
+"""Trainer configuration: one flat dataclass, loaded from YAML, overridden by ``key=value`` pairs.
+
+Every option of a training run lives in :class:`Config`. A run resolves it once (defaults <- YAML file
+<- command-line flags <- ``key=value`` overrides) and saves the result to ``RUN/config.yaml``, which
+loads back into the same Config (``load_config(RUN/config.yaml)``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import types
+import typing
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+STAGES = ("all", "coarse", "fine", "depth-pretrain")
+TRAIN_STAGES = ("coarse", "fine", "depth-pretrain")
+PIPELINES_DIR = Path(__file__).resolve().parent.parent / "pipelines"
+
+
+class ConfigError(ValueError):
+    """A config file or override is malformed (unknown key, wrong type, bad value)."""
+
+
+@dataclass
+class Config:
+    """All options of a training run (units: metres, seconds, pixels; learning rates per stage)."""
+
+    # ---------------------------------------------------------------- data
+    shards: str = ""                      # SHARDS root (set from the command line)
+    dataset: str = "auto"                 # kitti | mvsec | auto (= every dataset in the shards)
+    split: str = "train"                  # shard split(s) the windows are drawn from ("train,unassigned")
+    sequences: list[str] | None = None    # restrict to these sequence ids (None = all of the split)
+    window: int = 5                       # n: frames per window (paper: 3, 5 or 7)
+    height: int | None = None             # training resolution; None = the shards' resolution
+    width: int | None = None              # (images resized on the fly, K scaled to match)
+    workers: int = 4                      # DataLoader worker processes (0 = load in the main process)
+    augment: bool = True                  # photometric jitter of the network input only
+    augment_prob: float = 0.5             # probability that a window is jittered at all
+    brightness: float = 0.2               # multiplicative brightness factor in [1-b, 1+b]
+    contrast: float = 0.2                 # contrast factor in [1-c, 1+c] around the window mean
+    gamma: float = 0.2                    # gamma in [1-g, 1+g]
+    # ---------------------------------------------------------------- model
+    use_imu: bool = True                  # VIO (True) or VO (False, `--no-imu`)
+    imu_frame: str = "camera"             # camera: rotate IMU readings by R_cam_imu; imu: keep body frame
+    attention: bool = True                # soft attention fusion (`--no-attention`)
+    lstm: bool = True                     # pose LSTM over the window (`--no-lstm`)
+    bidirectional: bool = True            # bidirectional pose LSTM (2x1024 = the paper's 2048-d output)
+    pose_hidden: int = 1024               # pose LSTM / MLP hidden size (paper: 1024)
+    imu_normalize: bool = True            # standardise IMU channels with train-split mean/std (fresh runs)
+    min_depth: float = 0.1                # DepthNet output range (metres)
+    max_depth: float = 100.0
+    imagenet_weights: str | None = None   # local torchvision resnet18 state dict for both encoders
+    depth_init: str | None = None         # DepthNet weights for `fine` (checkpoint or state dict)
+    init_from: str | None = None          # weights-only init of both nets (RUN dir or checkpoint)
+    # ---------------------------------------------------------------- schedule
+    stage: str = "all"                    # all (= coarse then fine) | coarse | fine | depth-pretrain
+    epochs_depth_pretrain: int = 100
+    epochs_coarse: int = 50
+    epochs_fine: int = 60
+    epoch_size: int = 1000                # windows per epoch (all ranks together)
+    batch_size: int = 4                   # windows per optimiser step and rank
+    lr_depth_pretrain: float = 1e-4
+    lr_coarse: float = 1e-4
+    lr_fine: float = 1e-5
+    betas: list[float] = field(default_factory=lambda: [0.9, 0.999])   # Adam
+    weight_decay: float = 0.0
+    grad_clip: float = 0.0                # max gradient norm; 0 = off
+    # ---------------------------------------------------------------- loss weights
+    lambda_pho: float = 1.0               # λ3: photometric term of the forward/backward loss
+    lambda_gc: float = 0.5                # λ4: geometric consistency term
+    lambda_refine: float = 1.0            # λ5: weight of (forward + backward) in the refine loss
+    lambda_smooth: float = 0.1            # λ6: edge-aware smoothness in the refine loss
+    # ---------------------------------------------------------------- system
+    seed: int = 0
+    device: str = "auto"                  # auto | cpu | cuda | cuda:N
+    bf16: bool = True                     # bf16 autocast of the networks on CUDA (losses stay float32)
+    threads: int = 0                      # torch CPU threads; 0 = torch's default
+    ddp_find_unused: bool = False         # DistributedDataParallel(find_unused_parameters=...)
+    # ---------------------------------------------------------------- output and logging
+    out: str = ""                         # run folder; "" = runs/<date-time>
+    resume: bool = False                  # continue RUN/checkpoints/last.pt
+    export: bool = True                   # TorchScript exports at the end of every stage
+    log_every: int = 10                   # optimiser steps between metrics.jsonl lines
+    image_every: int = 250                # steps between TensorBoard images
+    tensorboard: bool = True              # write TensorBoard events when tensorboard is installed
+    progress: bool = True                 # tqdm progress bar
+
+    # ---------------------------------------------------------------- helpers
+    def epochs(self, stage: str) -> int:
+        return int(getattr(self, "epochs_" + stage.replace("-", "_")))
+
+    def lr(self, stage: str) -> float:
+        return float(getattr(self, "lr_" + stage.replace("-", "_")))
+
+    def stages(self) -> list[str]:
+        """The stages this config runs, in order."""
+        return ["coarse", "fine"] if self.stage == "all" else [self.stage]
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def validate(self) -> Config:
+        """Check value ranges; raises ConfigError with the offending key."""
+        def bad(key: str, why: str) -> None:
+            raise ConfigError(f"config {key}={getattr(self, key)!r}: {why}")
+
+        if self.stage not in STAGES:
+            bad("stage", f"must be one of {', '.join(STAGES)}")
+        if self.imu_frame not in ("camera", "imu"):
+            bad("imu_frame", "must be camera or imu")
+        if self.dataset not in ("auto", "kitti", "mvsec"):
+            bad("dataset", "must be auto, kitti or mvsec")
+        if self.window < 2:
+            bad("window", "a window needs at least 2 frames")
+        if (self.height is None) != (self.width is None):
+            bad("height", "set both height and width, or neither")
+        for k in ("height", "width"):
+            v = getattr(self, k)
+            if v is not None and v < 8:
+                bad(k, "must be >= 8 pixels")
+        for k in ("epoch_size", "batch_size"):
+            if getattr(self, k) < 1:
+                bad(k, "must be >= 1")
+        for k in ("epochs_depth_pretrain", "epochs_coarse", "epochs_fine", "workers", "log_every"):
+            if getattr(self, k) < 0:
+                bad(k, "must be >= 0")
+        if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
+            bad("betas", "must be two numbers in [0, 1)")
+        if not 0 < self.min_depth < self.max_depth:
+            bad("min_depth", "need 0 < min_depth < max_depth")
+        return self
+
+
+# -------------------------------------------------------------------------------------- type coercion
+def _field_types() -> dict[str, Any]:
+    hints = typing.get_type_hints(Config)
+    return {f.name: hints[f.name] for f in fields(Config)}
+
+
+def _coerce(key: str, value: Any, tp: Any) -> Any:
+    """Convert ``value`` (YAML-parsed or a string) to the field type ``tp``."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None or (isinstance(value, str) and value.lower() in ("none", "null", "~", "")):
+            return None
+        return _coerce(key, value, args[0])
+    if origin is list:
+        (item,) = typing.get_args(tp)
+        if isinstance(value, str):
+            value = yaml.safe_load(value) if value.strip().startswith("[") else value.split(",")
+        if not isinstance(value, list | tuple):
+            value = [value]
+        return [_coerce(key, v, item) for v in value]
+    try:
+        if tp is bool:
+            if isinstance(value, bool):
+                return value
+            s = str(value).strip().lower()
+            if s in ("1", "true", "yes", "on"):
+                return True
+            if s in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(value)
+        if tp is int:
+            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+                raise ValueError(value)
+            return int(float(value)) if isinstance(value, str) and "e" in value.lower() else int(value)
+        if tp is float:
+            if isinstance(value, bool):
+                raise ValueError(value)
+            return float(value)
+        if tp is str:
+            if isinstance(value, dict | list):
+                raise ValueError(value)
+            return str(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"config {key}: cannot read {value!r} as {tp.__name__}") from None
+    return value  # pragma: no cover
+
+
+def _unknown(key: str, where: str) -> ConfigError:
+    names = [f.name for f in fields(Config)]
+    close = difflib.get_close_matches(key, names, n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    return ConfigError(f"{where}: unknown config option {key!r}{hint}")
+
+
+def update_config(cfg: Config, values: dict[str, Any], where: str = "overrides") -> Config:
+    """Return a copy of ``cfg`` with ``values`` applied (coerced to the field types)."""
+    types_ = _field_types()
+    new = dataclasses.replace(cfg)
+    for key, value in values.items():
+        k = key.replace("-", "_")
+        if k not in types_:
+            raise _unknown(key, where)
+        setattr(new, k, _coerce(k, value, types_[k]))
+    return new
+
+
+def parse_overrides(pairs: list[str] | None) -> dict[str, Any]:
+    """``["lr_coarse=1e-4", "use_imu=false"]`` -> dict (values parsed later by field type)."""
+    out: dict[str, Any] = {}
+    for p in pairs or []:
+        if "=" not in p:
+            raise ConfigError(f"override {p!r}: expected key=value")
+        k, v = p.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError(f"{p}: config file not found")
+    try:
+        doc = yaml.safe_load(p.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{p}: not valid YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{p}: expected a mapping of option: value")
+    return doc
+
+
+def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None,
+                base: Config | None = None) -> Config:
+    """Defaults (or ``base``) <- YAML file ``path`` <- ``overrides``; validated."""
+    cfg = base or Config()
+    if path is not None:
+        cfg = update_config(cfg, read_yaml(path), where=str(path))
+    if overrides:
+        cfg = update_config(cfg, overrides)
+    return cfg.validate()
+
+
+def save_config(cfg: Config, path: str | Path) -> Path:
+    """Write the resolved config as YAML (atomically: temporary file + rename)."""
+    import os
+
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(f".{p.name}.tmp-{os.getpid()}")
+    text = "# resolved selfodom-train config (load with selfodom_model.config.load_config)\n"
+    text += yaml.safe_dump(cfg.to_dict(), sort_keys=False, default_flow_style=None)
+    tmp.write_text(text)
+    os.replace(tmp, p)
+    return p
+
+
+def config_from_dict(d: dict[str, Any]) -> Config:
+    """Rebuild a Config from ``to_dict()`` output, ignoring keys this version does not know."""
+    known = {f.name for f in fields(Config)}
+    return update_config(Config(), {k: v for k, v in d.items() if k in known}, where="checkpoint config")
+
+
+def pipeline_path(name: str) -> Path:
+    """Path of a bundled pipeline config (``kitti_vio`` -> ``pipelines/kitti_vio.yaml``)."""
+    p = PIPELINES_DIR / (name if name.endswith(".yaml") else f"{name}.yaml")
+    if not p.exists():
+        raise ConfigError(f"{p}: bundled pipeline config not found")
+    return p

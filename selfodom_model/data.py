@@ -1,0 +1,387 @@
+"""Training windows from shard stores: a torch Dataset over ``window_start`` and a seeded epoch sampler.
+
+Reads only through :mod:`selfodom_data.shards` (numpy + zarr). Zarr stores are opened lazily in each
+process (DataLoader worker) on first use; only paths and small metadata arrays live in the parent.
+
+A sample (one window of n frames, n-1 intervals) is a dict of tensors:
+
+- ``image`` (n,3,H,W) float32 in [0,1], un-augmented (grey images repeated to 3 channels): the losses
+- ``image_aug`` (n,3,H,W): the same with photometric jitter (one draw per window): the networks' input
+- ``imu`` (n-1,m,6) float32 (ax,ay,az m/s^2, wx,wy,wz rad/s), rotated into the camera frame unless
+  ``imu_frame="imu"``; ``imu_valid`` (n-1,) bool
+- ``K`` (3,3) float32 at the training resolution (scaled when resized), ``T_cam_imu`` (4,4)
+- ``gt_rel_pose`` (n-1,4,4) float32: ground truth ``T_i_ip1`` (pose of frame i+1 in frame i), metres
+- ``pseudo_depth`` (n,1,H,W) metres when labels are requested; ``lidar_depth`` (n,1,H,W) when asked
+- ``store`` / ``start``: which window this is
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch.utils.data import DataLoader, Dataset, Sampler
+
+from selfodom_data.shards import ShardError, ShardStore, compute_window_starts, enable_zarrs, open_stores
+
+
+class LabelsMissingError(ShardError):
+    """A stage needs pseudo depth labels that the shards do not have."""
+
+
+def label_help(shards: str | Path) -> str:
+    return (f"make them with a depth model, e.g. `selfodom-train {shards} --stage depth-pretrain "
+            f"--out RUN` then `selfodom-data label {shards} --depth-model RUN/export/depth.ts`")
+
+
+# ------------------------------------------------------------------------------------------- pure maths
+def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """K for an image resized by (sx, sy) with pixel centres at integer coordinates.
+
+    A resize with ``align_corners=False`` maps old pixel coordinate u to ``(u + 0.5) * sx - 0.5``, so
+    ``fx' = sx fx``, ``cx' = sx (cx + 0.5) - 0.5`` (same for y)."""
+    K = np.asarray(K, dtype=np.float64).copy()
+    K[0, 0] *= sx
+    K[0, 1] *= sx
+    K[0, 2] = sx * (K[0, 2] + 0.5) - 0.5
+    K[1, 1] *= sy
+    K[1, 2] = sy * (K[1, 2] + 0.5) - 0.5
+    return K
+
+
+def relative_poses(pose: np.ndarray) -> np.ndarray:
+    """Poses ``T_world_cam`` (n,4,4) -> ``T_i_ip1 = inv(T_world_i) @ T_world_ip1`` (n-1,4,4)."""
+    pose = np.asarray(pose, dtype=np.float64)
+    return np.linalg.inv(pose[:-1]) @ pose[1:]
+
+
+def imu_to_frame(imu: np.ndarray, T_cam_imu: np.ndarray, frame: str) -> np.ndarray:
+    """IMU readings (..., 6) in the IMU body frame -> the frame the network sees (``camera`` or ``imu``).
+
+    Rotation only (R_cam_imu applied to acceleration and angular rate); lever-arm terms neglected."""
+    if frame == "imu":
+        return np.asarray(imu, dtype=np.float32)
+    if frame != "camera":
+        raise ValueError(f"imu_frame must be camera or imu, got {frame!r}")
+    R = np.asarray(T_cam_imu, dtype=np.float64)[:3, :3]
+    imu = np.asarray(imu, dtype=np.float64)
+    out = np.concatenate([imu[..., :3] @ R.T, imu[..., 3:6] @ R.T], axis=-1)
+    return out.astype(np.float32)
+
+
+def jitter_params(rng: np.random.Generator, prob: float, brightness: float, contrast: float,
+                  gamma: float) -> tuple[float, float, float]:
+    """One photometric draw (brightness, contrast, gamma factors; all 1 = identity)."""
+    u = rng.random(4)
+    if u[0] >= prob:
+        return 1.0, 1.0, 1.0
+    return (1.0 + brightness * (2 * u[1] - 1), 1.0 + contrast * (2 * u[2] - 1), 1.0 + gamma * (2 * u[3] - 1))
+
+
+def apply_jitter(images: torch.Tensor, b: float, c: float, g: float) -> torch.Tensor:
+    """Same jitter for every frame: gamma, then contrast about the window mean, then brightness; [0,1].
+
+    Computed in numpy float64 (single-threaded), so a sample is bit-identical whichever process or
+    thread count loads it."""
+    if b == 1.0 and c == 1.0 and g == 1.0:
+        return images.clone()
+    x = np.clip(images.numpy().astype(np.float64), 0.0, 1.0) ** g
+    mean = x.mean()
+    x = np.clip(((x - mean) * c + mean) * b, 0.0, 1.0)
+    return torch.from_numpy(x.astype(np.float32))
+
+
+def to_float_images(image_u8: np.ndarray) -> torch.Tensor:
+    """(n,H,W,C) uint8, C in {1,3} -> (n,3,H,W) float32 in [0,1] (grey repeated to 3 channels)."""
+    x = torch.from_numpy(np.ascontiguousarray(image_u8)).permute(0, 3, 1, 2).float().div_(255.0)
+    return x.expand(-1, 3, -1, -1).contiguous() if x.shape[1] == 1 else x
+
+
+def resize_images(x: torch.Tensor, hw: tuple[int, int]) -> torch.Tensor:
+    """(n,C,H,W) float -> (n,C,h,w), bilinear with antialiasing, ``align_corners=False``."""
+    if tuple(x.shape[-2:]) == tuple(hw):
+        return x
+    return F.interpolate(x, size=hw, mode="bilinear", align_corners=False, antialias=True)
+
+
+def resize_sparse_depth(d: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    """Sparse depth (n,H,W) (0 = no return) -> (n,h,w): each return moves to the output pixel holding its
+    source pixel centre, ``floor((i + 0.5) * out / in)``, nearest return wins (the shard builder's rule,
+    consistent with :func:`scale_intrinsics`). Values are unchanged."""
+    d = np.asarray(d, dtype=np.float32)
+    n, H, W = d.shape
+    h, w = hw
+    out = np.full((n, h * w), np.inf, dtype=np.float32)
+    f, r, c = np.nonzero(d > 0)
+    rr = ((2 * r + 1) * h) // (2 * H)
+    cc = ((2 * c + 1) * w) // (2 * W)
+    np.minimum.at(out, (f, rr * w + cc), d[f, r, c])
+    out[np.isinf(out)] = 0.0
+    return out.reshape(n, h, w)
+
+
+def resize_depth(d: torch.Tensor, hw: tuple[int, int]) -> torch.Tensor:
+    """Dense depth (n,1,H,W) metres -> (n,1,h,w), bilinear, ``align_corners=False`` (matches the
+    image resize and :func:`scale_intrinsics`)."""
+    if tuple(d.shape[-2:]) == tuple(hw):
+        return d
+    return F.interpolate(d, size=hw, mode="bilinear", align_corners=False)
+
+
+# -------------------------------------------------------------------------------------------- dataset
+def open_split(root: str | Path, split: str | None, dataset: str | None = None,
+               sequences: Sequence[str] | None = None) -> list[ShardStore]:
+    """Stores of one split, or of several given as ``"train,unassigned"``; None = every split."""
+    seqs = list(sequences) if sequences else None
+    if split is None:
+        return open_stores(root, dataset=dataset, sequences=seqs)
+    out: list[ShardStore] = []
+    for sp in (x.strip() for x in split.split(",") if x.strip()):
+        out += open_stores(root, split=sp, dataset=dataset, sequences=seqs)
+    return out
+
+
+@dataclass(frozen=True)
+class StoreMeta:
+    path: Path
+    dataset: str
+    sequence: str
+    height: int
+    width: int
+    channels: int
+    K: np.ndarray            # (3,3) at the store's resolution
+    T_cam_imu: np.ndarray    # (4,4)
+    has_labels: bool
+    imu_ok: bool             # at least one valid IMU interval
+
+
+def read_meta(store: ShardStore) -> StoreMeta:
+    a = store.attrs
+    img = store.array("image")
+    valid = store["imu_valid"]
+    return StoreMeta(path=store.path, dataset=a["dataset"], sequence=a["sequence"], height=int(img.shape[1]),
+                     width=int(img.shape[2]), channels=int(img.shape[3]), K=store.intrinsics,
+                     T_cam_imu=store["T_cam_imu"], has_labels=store.has_labels,
+                     imu_ok=bool(np.any(valid)) and str(a.get("imu_source", "")).lower() not in ("", "none"))
+
+
+def window_starts(store: ShardStore, n: int, require_imu: bool) -> np.ndarray:
+    """Window starts of length ``n`` (the stored ones when n matches, else recomputed from
+    ``frame_index`` with the stored stride), minus windows with an invalid IMU interval if asked."""
+    a = store.attrs
+    if int(a.get("window_length", -1)) == n:
+        starts = store.window_start
+    else:
+        starts = compute_window_starts(store["frame_index"], n, int(a.get("window_stride", 1)))
+    starts = np.asarray(starts, dtype=np.int64)
+    if require_imu and len(starts):
+        valid = np.asarray(store["imu_valid"], dtype=bool)
+        # interval j invalid -> every window covering j (start in [j-n+2, j]) is dropped
+        bad = np.concatenate([[0], np.cumsum(~valid)])  # bad[k] = invalid intervals before k
+        ok = (bad[starts + n - 1] - bad[starts]) == 0
+        starts = starts[ok]
+    return starts
+
+
+class WindowDataset(Dataset):
+    """Windows of ``n`` frames from the shard stores of one split (see the module docstring).
+
+    ``dataset[i]`` or ``dataset[(i, seed)]``: window i; ``seed`` fixes the photometric jitter (the
+    :class:`EpochSampler` passes one per draw so augmentation is reproducible under workers and resume).
+    """
+
+    def __init__(self, root: str | Path, *, split: str | None = "train", n: int = 5, use_imu: bool = True,
+                 imu_frame: str = "camera", size: tuple[int, int] | None = None, with_labels: bool = False,
+                 with_lidar: bool = False, augment: bool = False, augment_prob: float = 0.5,
+                 brightness: float = 0.2, contrast: float = 0.2, gamma: float = 0.2,
+                 dataset: str | None = None, sequences: Sequence[str] | None = None):
+        self.root = Path(root)
+        stores = open_split(self.root, split, dataset, sequences)
+        if not stores:
+            what = f"split {split!r}" + (f", dataset {dataset!r}" if dataset else "")
+            raise ShardError(f"{self.root}: no shard stores for {what} (see {self.root / 'index.json'})")
+        self.n = int(n)
+        self.use_imu = bool(use_imu)
+        self.imu_frame = imu_frame
+        self.with_labels = with_labels
+        self.with_lidar = with_lidar
+        self.augment = augment
+        self.aug = (float(augment_prob), float(brightness), float(contrast), float(gamma))
+        self.meta: list[StoreMeta] = []
+        items: list[np.ndarray] = []
+        self.skipped_imu = 0
+        for si, s in enumerate(stores):
+            m = read_meta(s)
+            if with_labels and not m.has_labels:
+                raise LabelsMissingError(f"{s.path}: no pseudo depth labels; {label_help(self.root)}")
+            if with_labels:
+                lab = s.label("pseudo_depth")
+                if tuple(lab.shape) != (s.n_frames, m.height, m.width):
+                    raise ShardError(f"{s.path}: labels/pseudo_depth shape {tuple(lab.shape)} does not match "
+                                     f"the images ({s.n_frames}, {m.height}, {m.width})")
+            all_starts = window_starts(s, self.n, require_imu=False)
+            starts = window_starts(s, self.n, require_imu=self.use_imu) if self.use_imu else all_starts
+            self.skipped_imu += len(all_starts) - len(starts)
+            self.meta.append(m)
+            items.append(np.stack([np.full(len(starts), si, dtype=np.int64), starts], axis=1))
+        self.items = np.concatenate(items) if items else np.zeros((0, 2), np.int64)
+        if len(self.items) == 0:
+            why = " with valid IMU (try use_imu=false)" if self.use_imu and self.skipped_imu else ""
+            raise ShardError(f"{self.root}: no windows of {self.n} frames{why} in split {split!r}")
+        sizes = {(m.height, m.width) for m in self.meta}
+        if size is None and len(sizes) > 1:
+            raise ShardError(f"{self.root}: stores have different image sizes {sorted(sizes)}; set height "
+                             "and width in the config to train on them together")
+        self.size: tuple[int, int] = tuple(size) if size is not None else next(iter(sizes))  # type: ignore
+        self._stores: dict[int, ShardStore] = {}
+        self._pid: int | None = None
+
+    # ---------------------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getstate__(self) -> dict:
+        d = dict(self.__dict__)
+        d["_stores"], d["_pid"] = {}, None
+        return d
+
+    def _store(self, si: int) -> ShardStore:
+        if self._pid != os.getpid():  # first use in this process (a fresh worker): open lazily
+            self._stores, self._pid = {}, os.getpid()
+            enable_zarrs()
+        if si not in self._stores:
+            self._stores[si] = ShardStore(self.meta[si].path)
+        return self._stores[si]
+
+    def K(self, si: int) -> np.ndarray:
+        """Intrinsics of store ``si`` at the training resolution."""
+        m = self.meta[si]
+        h, w = self.size
+        if (h, w) == (m.height, m.width):
+            return m.K
+        return scale_intrinsics(m.K, w / m.width, h / m.height)
+
+    def __getitem__(self, key: int | tuple[int, int]) -> dict[str, torch.Tensor]:
+        idx, seed = (key, None) if isinstance(key, int | np.integer) else (int(key[0]), int(key[1]))
+        si, start = (int(v) for v in self.items[int(idx)])
+        return self.load(si, start, seed)
+
+    def load(self, si: int, start: int, seed: int | None = None) -> dict[str, torch.Tensor]:
+        """The sample dict for the window of store ``si`` starting at frame ``start``."""
+        store, m, n = self._store(si), self.meta[si], self.n
+        sl, isl = slice(start, start + n), slice(start, start + n - 1)
+        images = resize_images(to_float_images(store.array("image")[sl]), self.size)
+        out: dict[str, torch.Tensor] = {"image": images}
+        if self.augment and seed is not None:
+            b, c, g = jitter_params(np.random.default_rng(seed), *self.aug)
+            out["image_aug"] = apply_jitter(images, b, c, g)
+        else:
+            out["image_aug"] = images.clone()
+        imu = imu_to_frame(store.array("imu")[isl], m.T_cam_imu, self.imu_frame)
+        out["imu"] = torch.from_numpy(imu)
+        out["imu_valid"] = torch.from_numpy(np.asarray(store.array("imu_valid")[isl], dtype=bool))
+        out["K"] = torch.from_numpy(self.K(si).astype(np.float32))
+        out["T_cam_imu"] = torch.from_numpy(np.asarray(m.T_cam_imu, dtype=np.float32))
+        out["gt_rel_pose"] = torch.from_numpy(relative_poses(store.array("pose")[sl]).astype(np.float32))
+        if self.with_labels:
+            d = torch.from_numpy(np.asarray(store.label("pseudo_depth")[sl], dtype=np.float32))[:, None]
+            out["pseudo_depth"] = resize_depth(d, self.size)
+        if self.with_lidar:
+            d = np.asarray(store.array("lidar_depth")[sl], dtype=np.float32)
+            if tuple(d.shape[1:]) != tuple(self.size):
+                d = resize_sparse_depth(d, self.size)
+            out["lidar_depth"] = torch.from_numpy(d)[:, None]
+        out["store"] = torch.tensor(si)
+        out["start"] = torch.tensor(start)
+        return out
+
+
+# -------------------------------------------------------------------------------------------- sampler
+class EpochSampler(Sampler):
+    """``epoch_size`` random windows per epoch, reproducible from ``(seed, epoch)`` alone.
+
+    Draws cycle through random permutations of all windows (no repeats within an epoch unless
+    ``epoch_size`` exceeds the number of windows). Each draw carries its own augmentation seed, so a
+    sample does not depend on which worker loads it. DDP: like ``DistributedSampler`` the draws of an
+    epoch are dealt round-robin to the ``world_size`` ranks (padded to a multiple of it), and
+    ``set_epoch`` must be called every epoch. ``skip`` drops the first draws of this rank (resume
+    mid-epoch).
+    """
+
+    def __init__(self, n_items: int, epoch_size: int, seed: int = 0, rank: int = 0, world_size: int = 1):
+        if n_items < 1:
+            raise ValueError("no windows to sample from")
+        self.n_items, self.epoch_size, self.seed = int(n_items), int(epoch_size), int(seed)
+        self.rank, self.world_size = int(rank), int(world_size)
+        self.epoch = 0
+        self.skip = 0
+
+    def set_epoch(self, epoch: int, skip: int = 0) -> None:
+        self.epoch, self.skip = int(epoch), int(skip)
+
+    @property
+    def per_rank(self) -> int:
+        return math.ceil(self.epoch_size / self.world_size)
+
+    def draws(self, epoch: int) -> tuple[np.ndarray, np.ndarray]:
+        """All (window index, augmentation seed) draws of ``epoch`` for every rank, in order."""
+        rng = np.random.default_rng([self.seed, epoch])
+        total = self.per_rank * self.world_size
+        reps = math.ceil(total / self.n_items)
+        idx = np.concatenate([rng.permutation(self.n_items) for _ in range(reps)])[:total]
+        seeds = rng.integers(0, 2**62, size=total, dtype=np.int64)
+        return idx, seeds
+
+    def __len__(self) -> int:
+        return max(self.per_rank - self.skip, 0)
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        idx, seeds = self.draws(self.epoch)
+        mine = slice(self.rank, None, self.world_size)
+        yield from list(zip(idx[mine].tolist(), seeds[mine].tolist(), strict=True))[self.skip:]
+
+
+# --------------------------------------------------------------------------------------------- loader
+def zarrs_active() -> bool:
+    """True when this process reads zarr through the Rust ``zarrs`` pipeline."""
+    import zarr
+
+    return "zarrs" in str(zarr.config.get("codec_pipeline.path", ""))
+
+
+def worker_context(workers: int) -> str | None:
+    """Start method for DataLoader workers. ``fork`` (the Linux default) is cheapest, but a process that
+    has already read through the ``zarrs`` pipeline must not fork (its Rust thread pool does not survive
+    fork: the workers hang), so then ``forkserver`` is used; ``spawn`` where fork does not exist."""
+    import multiprocessing as mp
+
+    if workers <= 0:
+        return None
+    methods = mp.get_all_start_methods()
+    if "fork" not in methods:
+        return "spawn"
+    return "forkserver" if zarrs_active() else None
+
+
+def _worker_init(_: int) -> None:
+    """Workers leave SIGINT/SIGTERM to the main process (which checkpoints and stops)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
+def make_loader(ds: WindowDataset, sampler: EpochSampler, batch_size: int, workers: int = 0, *,
+                pin_memory: bool = False, seed: int = 0) -> DataLoader:
+    """DataLoader over ``sampler`` draws; persistent workers (one start per stage: call
+    ``sampler.set_epoch`` before each ``iter``), safe start method (:func:`worker_context`)."""
+    return DataLoader(ds, batch_size=batch_size, sampler=sampler, num_workers=workers, pin_memory=pin_memory,
+                      drop_last=False, worker_init_fn=_worker_init if workers > 0 else None,
+                      multiprocessing_context=worker_context(workers), persistent_workers=workers > 0,
+                      generator=torch.Generator().manual_seed(int(seed)))
