@@ -41,7 +41,7 @@ def kitti_odom(
     pred_dir: Path = typer.Argument(..., help="folder with <sequence>.txt (KITTI format, 12 numbers/line)"),
     gt_dir: Path = typer.Argument(..., help="folder with the ground truth <sequence>.txt (e.g. poses/)"),
     sequences: list[str] = typer.Option(None, "--sequences", "-s",
-                                        help="sequences: --sequences 09 10, -s 09 -s 10 or -s 09,10 (default: all)"),
+                                        help="--sequences 09 10, -s 09 -s 10 or -s 09,10 (default: all)"),
     align: str = typer.Option("none", help="none (devkit, headline) | scale | 7dof (diagnostics)"),
     json_file: Path = typer.Option(None, "--json", help="write all numbers to this JSON file"),
     plot_dir: Path = typer.Option(None, "--plot-dir", help="write x-z trajectory and error-vs-length PNGs"),
