@@ -358,12 +358,13 @@ def build_kitti(raw_root: str | Path, out: str | Path, *, sequences: Sequence[st
                 odometry_poses: str | Path | None = None, workers: int = 1, overwrite: bool = False,
                 depth_model: str | Path | None = None, label_batch_size: int = 8,
                 imu_max_gap: float | None = None, progress: bool = True,
-                summary: bool = True) -> list[SequenceResult]:
+                summary: bool = True, label_kwargs: dict[str, Any] | None = None) -> list[SequenceResult]:
     """Build KITTI shard stores under ``out`` (``SHARDS/kitti/<sequence>.zarr`` + ``index.json``).
 
     Sequences already complete in ``index.json`` are skipped unless ``overwrite``. ``workers`` > 1 builds
     that many sequences at once, one process each. With ``depth_model`` (a TorchScript depth model) each
-    built store is labelled afterwards (``selfodom_data.labels.label_store``). Prints a summary table
+    built store is labelled afterwards (``selfodom_data.labels.label_store``, with ``label_kwargs`` such as
+    ``eps_mode``, ``min_points``, ``device``, ``output``). Prints a summary table
     (``summary``), then raises the sequence's error (one failure) or :class:`BuildError` (several).
     """
     jobs = plan_jobs(raw_root, out, sequences=sequences, drives=drives, width=width, height=height,
@@ -399,7 +400,7 @@ def build_kitti(raw_root: str | Path, out: str | Path, *, sequences: Sequence[st
     rebuild_index(out)  # parallel commits may race on index.json; the final scan is authoritative
     ordered = [results[j.sequence] for j in jobs]
     if depth_model is not None:
-        _label(ordered, depth_model, label_batch_size, overwrite, progress)
+        _label(ordered, depth_model, label_batch_size, overwrite, progress, label_kwargs or {})
     if summary:
         print_summary([r.row() for r in ordered], SUMMARY_COLUMNS, title=f"KITTI build -> {out}",
                       notes=[x for r in ordered for x in r.notes()])
@@ -421,7 +422,7 @@ def _worker_init() -> None:
 
 
 def _label(results: list[SequenceResult], depth_model: str | Path, batch_size: int, overwrite: bool,
-           progress: bool) -> None:
+           progress: bool, label_kwargs: dict[str, Any]) -> None:
     from selfodom_data.labels import label_store
 
     for r in results:
@@ -429,7 +430,7 @@ def _label(results: list[SequenceResult], depth_model: str | Path, batch_size: i
             continue
         try:
             lr = label_store(r.path, depth_model, batch_size=batch_size, overwrite=overwrite,
-                             progress=progress)
+                             progress=progress, **label_kwargs)
             r.labels = "kept" if getattr(lr, "skipped", False) else "labelled"
         except Exception as e:  # noqa: BLE001 - a failed label run leaves the built store intact
             r.status, r.error = "failed", f"labels: {e}"

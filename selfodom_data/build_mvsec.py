@@ -419,14 +419,16 @@ def build_mvsec(root: str | Path, out: str | Path, sequences: Sequence[str] | No
                  calib=str(calib) if calib else None, pose_source=pose_source, imu=imu, lidar=lidar,
                  frames=frames, overwrite=overwrite) for s in seqs]
     workers = max(1, min(int(workers), len(jobs)))
-    with ProgressHub(enabled=progress, unit="frame", processes=workers > 1) as hub:
+    import multiprocessing as mp
+
+    # spawn, not fork: a forked child can deadlock in OpenCV once the parent has used cv2's thread pool
+    ctx = mp.get_context("spawn")
+    with ProgressHub(enabled=progress, unit="frame", processes=workers > 1, context=ctx) as hub:
         if workers == 1:
             results = [_build_one(j, hub.reporter(j["sequence"])) for j in jobs]
         else:
-            import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
 
-            ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
             with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init) as ex:
                 futs = [ex.submit(_build_one, j, hub.reporter(j["sequence"])) for j in jobs]
                 results = [f.result() for f in futs]

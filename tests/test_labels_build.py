@@ -50,3 +50,25 @@ def test_build_with_depth_model_equals_separate_label_run(tmp_path, kitti_raw_sa
     built = label_files(path)
     r = label_store(path, model, overwrite=True, progress=False)  # what `selfodom-data label` runs
     assert not r.skipped and label_files(path) == built
+
+
+def test_cli_build_passes_label_options(tmp_path, kitti_raw_sample):
+    """`build kitti --depth-model --label-eps-mode sequence --label-min-points N` labels like `label` does."""
+    from typer.testing import CliRunner
+
+    from selfodom_data.cli import app
+
+    raw = tiny_raw(tmp_path / "raw", kitti_raw_sample, n=5)
+    model = save(small_convnet(3).eval(), tmp_path / "net.ts")
+    args = ["build", "kitti", str(raw), "--out", str(tmp_path / "shards"), "--drive", DRIVE, "--width", "208",
+            "--height", "64", "--no-progress", "--depth-model", str(model),
+            "--label-eps-mode", "sequence", "--label-min-points", "50"]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    st = ShardStore(tmp_path / "shards" / "kitti" / f"{DRIVE}.zarr")
+    la = st.label_attrs
+    assert la["eps_mode"] == "sequence" and la["min_points"] == 50
+    eps = st.label("eps")[...]
+    assert np.all(eps == eps[0]) and eps[0] > 0
+    r = label_store(st.path, model, eps_mode="sequence", min_points=50, progress=False)
+    assert r.skipped  # same model and parameters: the build already made these labels

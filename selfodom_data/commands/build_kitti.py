@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from selfodom_data.cli import build_app, fail
+from selfodom_data.commands import label_kwargs
 
 
 @build_app.command("kitti")
@@ -29,6 +30,10 @@ def build_kitti_cmd(
     overwrite: bool = typer.Option(False, help="Rebuild sequences that are already complete."),
     depth_model: Path = typer.Option(None, help="TorchScript depth model: label every store after building."),
     label_batch_size: int = typer.Option(8, help="Batch size of the labelling pass."),
+    label_eps_mode: str = typer.Option("frame", help="Labelling: frame | sequence (see `label --eps-mode`)."),
+    label_min_points: int = typer.Option(200, help="Labelling: fewer LIDAR pixels -> sequence median."),
+    label_device: str = typer.Option("cpu", help="Labelling: cpu | cuda."),
+    label_output: str = typer.Option("depth", help="Labelling: the model returns depth | disparity."),
     progress: bool = typer.Option(True, help="Show progress bars."),
 ) -> None:
     """Build windowed zarr shards from KITTI raw drives (images, LIDAR depth, IMU, poses)."""
@@ -40,6 +45,7 @@ def build_kitti_cmd(
         build_kitti(raw_root, out, sequences=sequence or None, drives=drive or None, width=width,
                     height=height, window=window, imu_samples=imu_samples, odometry_poses=odometry_poses,
                     workers=workers, overwrite=overwrite, depth_model=depth_model,
-                    label_batch_size=label_batch_size, progress=progress)
+                    label_batch_size=label_batch_size, progress=progress,
+                    label_kwargs=label_kwargs(label_eps_mode, label_min_points, label_device, label_output))
     except (KittiInputError, BuildError, ShardError, FileExistsError) as e:
         fail(str(e))

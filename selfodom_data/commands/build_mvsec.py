@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 
 from selfodom_data.cli import build_app, fail
+from selfodom_data.commands import label_kwargs
 
 
 class PoseSource(StrEnum):
@@ -44,6 +45,11 @@ def build_mvsec_cmd(
     all_frames: bool = typer.Option(False, "--all-frames", help="Do not trim to the manifest frame range."),
     depth_model: Path = typer.Option(None, "--depth-model",
                                      help="TorchScript depth model: label every store after building."),
+    label_batch_size: int = typer.Option(8, help="Batch size of the labelling pass."),
+    label_eps_mode: str = typer.Option("frame", help="Labelling: frame | sequence (see `label --eps-mode`)."),
+    label_min_points: int = typer.Option(200, help="Labelling: fewer LIDAR pixels -> sequence median."),
+    label_device: str = typer.Option("cpu", help="Labelling: cpu | cuda."),
+    label_output: str = typer.Option("depth", help="Labelling: the model returns depth | disparity."),
     workers: int = typer.Option(1, help="Sequences built at once, one process each."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Rebuild sequences that are already complete."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars."),
@@ -60,6 +66,8 @@ def build_mvsec_cmd(
                     height=height or int(size["height"]), calib=calib, pose_source=pose_source.value,
                     imu=imu.value, lidar="depth_rect" if lidar_source == LidarSource.depth else "scans",
                     frames="all" if all_frames else "manifest", depth_model=depth_model, overwrite=overwrite,
-                    workers=workers, progress=progress)
+                    workers=workers, progress=progress,
+                    label_kwargs={"batch_size": label_batch_size, **label_kwargs(
+                        label_eps_mode, label_min_points, label_device, label_output)})
     except (MvsecError, ShardError, FileExistsError, ValueError) as e:
         fail(str(e))
