@@ -244,7 +244,10 @@ def test_refuses_to_overwrite(tmp_path):
     write_kitti_raw(tmp_path, **kw)
     png = tmp_path / DATE / "2011_09_26_drive_9001_sync" / "image_02" / "data" / "0000000000.png"
     before = png.read_bytes()
-    with pytest.raises(SynthKittiError, match="already exists"):
+    mtime = png.stat().st_mtime_ns
+    assert write_kitti_raw(tmp_path, **kw) == [png.parents[2]]  # same parameters: skipped, untouched
+    assert png.stat().st_mtime_ns == mtime
+    with pytest.raises(SynthKittiError, match="already exists with other"):
         write_kitti_raw(tmp_path, seed=1, **kw)
     with pytest.raises(SynthKittiError, match="other calibration"):
         write_kitti_raw(tmp_path, **{**kw, "drives": ("2011_09_26_drive_9003",), "width": 80})
@@ -268,5 +271,7 @@ def test_cli(tmp_path):
     sync = tmp_path / DATE / "2011_09_26_drive_9001_sync"
     assert (sync / "velodyne_points" / "data" / "0000000001.bin").exists()
     assert (tmp_path / "synth_truth" / "2011_09_26_drive_9001.npz").exists()
-    r = CliRunner().invoke(app, args)
+    r = CliRunner().invoke(app, args)  # a rerun of the same command (the README's) succeeds
+    assert r.exit_code == 0 and "skipped" in r.output, r.output
+    r = CliRunner().invoke(app, [*args[:4], "3", *args[5:]])
     assert r.exit_code == 1 and "already exists" in r.output

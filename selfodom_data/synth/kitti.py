@@ -15,6 +15,7 @@ from __future__ import annotations
 import calendar
 import datetime as dt
 import io
+import json
 import shutil
 import zipfile
 from pathlib import Path
@@ -353,11 +354,19 @@ def write_kitti_raw(out_root: str | Path, *, drives: tuple[str, ...] | list[str]
         if f.exists() and f.read_text() != text and not overwrite:
             raise SynthKittiError(f"{f} exists with other calibration values (another image size?); "
                                   "use a new output folder or overwrite")
-    targets = [p for d in drives for p in (date_dir / f"{d}_sync", date_dir / f"{d}_extract",
-                                           truth_dir / f"{d}.npz")]
-    existing = [p for p in targets if p.exists()]
-    if existing and not overwrite:
-        raise SynthKittiError(f"{existing[0]} already exists (pass overwrite to replace it)")
+    params = {"n_frames": int(n_frames), "width": int(width), "height": int(height), "seed": int(seed),
+              "gap": bool(gap), "n_azimuth": int(n_azimuth)}
+    done: set[str] = set()
+    for d in drives:
+        targets = (date_dir / f"{d}_sync", date_dir / f"{d}_extract", truth_dir / f"{d}.npz")
+        existing = [p for p in targets if p.exists()]
+        if not existing or overwrite:
+            continue
+        if len(existing) == len(targets) and _read_params(truth_dir / f"{d}.json") == params:
+            done.add(d)  # the same drive with the same parameters: nothing to do (reruns are cheap)
+            continue
+        raise SynthKittiError(f"{existing[0]} already exists with other or unknown generator parameters "
+                              "(pass overwrite to replace it)")
 
     date_dir.mkdir(parents=True, exist_ok=True)
     truth_dir.mkdir(parents=True, exist_ok=True)
@@ -378,12 +387,29 @@ def write_kitti_raw(out_root: str | Path, *, drives: tuple[str, ...] | list[str]
     written = []
     try:
         for drive, number in zip(drives, numbers, strict=True):
+            if drive in done:
+                written.append(date_dir / f"{drive}_sync")
+                if bar is not None:
+                    bar.write(f"{drive}: already written with these parameters, skipped")
+                    bar.update(n_frames)
+                continue
+            tmp = truth_dir / f".{drive}.json.partial"  # parameters first: the sync rename commits
+            tmp.write_text(json.dumps(params, sort_keys=True) + "\n")
+            tmp.replace(truth_dir / f"{drive}.json")
             written.append(_write_drive(out_root, drive, number, n_frames, width, height, seed, gap,
                                         n_azimuth, K, T_imu_cam2, T_imu_velo, calib, overwrite, bar, cv2))
     finally:
         if bar is not None:
             bar.close()
     return written
+
+
+def _read_params(path: Path) -> dict | None:
+    """Generator parameters recorded next to a drive's truth file (None when absent or unreadable)."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def _write_drive(out_root: Path, drive: str, number: int, n_frames: int, width: int, height: int, seed: int,
