@@ -69,23 +69,24 @@ def floor_seconds(raw: Path, drive: str, repeats: int = 2) -> tuple[float, int]:
 
 
 def timed_build(raw: Path, out: Path, drives: list[str], workers: int = 1, repeats: int = 2):
-    """Best-of-``repeats`` build (fresh output each time); returns (wall seconds, results of the best)."""
-    best, best_res = float("inf"), None
+    """Best-of-``repeats`` build (fresh output each time); returns (wall s, results, process CPU s)."""
+    best, best_res, best_cpu = float("inf"), None, 0.0
     for _ in range(repeats):
         shutil.rmtree(out, ignore_errors=True)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = build_kitti(raw, out, drives=drives, workers=workers, progress=False, summary=False)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         if wall < best:
-            best, best_res = wall, res
-    return best, best_res
+            best, best_res, best_cpu = wall, res, cpu
+    return best, best_res, best_cpu
 
 
-def stage_row(name: str, res, wall: float, floor: float, n: int) -> dict:
+def stage_row(name: str, res, wall: float, floor: float, n: int, cpu: float) -> dict:
     st = res.stages
     per = {k: 1e3 * v / n for k, v in st.items()}
     return {"case": name, "frames": n, "build f/s": n / wall, "floor f/s": n / floor,
-            "build/floor": wall / floor, "read+decode ms": per["read_decode"],
+            "build/floor (wall)": wall / floor, "build CPU/floor": cpu / floor,
+            "read+decode ms": per["read_decode"],
             "projection ms": per["projection"], "resize ms": per["resize"], "write ms": per["write"],
             "setup+imu+pose ms": per["setup"] + per["imu_pose"]}
 
@@ -113,8 +114,8 @@ def main() -> None:
         if (args.real_root / "2011_09_26" / "calib_cam_to_cam.txt").exists():
             drive = "2011_09_26_drive_0052"
             floor, n = floor_seconds(args.real_root, drive)
-            wall, res = timed_build(args.real_root, work / "real", [drive])
-            rows.append(stage_row("real 0052 1242x375 -> 832x256", res[0], wall, floor, n))
+            wall, res, cpu = timed_build(args.real_root, work / "real", [drive])
+            rows.append(stage_row("real 0052 1242x375 -> 832x256", res[0], wall, floor, n, cpu))
         from selfodom_data.synth.kitti import write_kitti_raw
 
         syn = work / "synth"
@@ -124,23 +125,27 @@ def main() -> None:
             write_kitti_raw(syn, drives=drives, n_frames=args.frames, overwrite=True)
             print(f"synthetic drives written in {time.perf_counter() - t0:.1f} s")
         floor, n = floor_seconds(syn, drives[0])
-        wall, res = timed_build(syn, work / "s1", drives[:1])
-        rows.append(stage_row("synthetic 1242x375 -> 832x256", res[0], wall, floor, n))
-        w1, _ = timed_build(syn, work / "w1", drives, workers=1)
-        w2, _ = timed_build(syn, work / "w2", drives, workers=2)
+        wall, res, cpu = timed_build(syn, work / "s1", drives[:1])
+        rows.append(stage_row("synthetic 1242x375 -> 832x256", res[0], wall, floor, n, cpu))
+        w1, _, _ = timed_build(syn, work / "w1", drives, workers=1)
+        w2, _, _ = timed_build(syn, work / "w2", drives, workers=2)
         speed.append({"case": f"2 synthetic sequences x {n} frames", "workers=1 s": w1, "workers=2 s": w2,
                       "speed-up": w1 / w2, "cpus": os.cpu_count() or 0})
         if (args.real_root / "2011_09_26" / "calib_cam_to_cam.txt").exists():
             long_drives = ["2011_09_26_drive_0152", "2011_09_26_drive_0153"]
             raw = make_long_raw(work / "long", args.real_root, args.long, long_drives)
-            w1, _ = timed_build(raw, work / "l1", long_drives, workers=1)
-            w2, _ = timed_build(raw, work / "l2", long_drives, workers=2)
+            floor, n = floor_seconds(raw, long_drives[0])
+            wall, res, cpu = timed_build(raw, work / "l0", long_drives[:1])
+            rows.append(stage_row(f"real frames x {n} (3 blocks of 64)", res[0], wall, floor, n, cpu))
+            w1, _, _ = timed_build(raw, work / "l1", long_drives, workers=1)
+            w2, _, _ = timed_build(raw, work / "l2", long_drives, workers=2)
             speed.append({"case": f"2 real-frame sequences x {args.long} frames", "workers=1 s": w1,
                           "workers=2 s": w2, "speed-up": w1 / w2, "cpus": os.cpu_count() or 0})
     finally:
         if args.workdir is None:
             shutil.rmtree(work, ignore_errors=True)
-    print_table(rows, "Build vs decode floor (single process, best of 2; ms are per frame)")
+    print_table(rows, "Build vs decode floor (one process, reader/main/writer threads overlap; best of 2; "
+                      "stage ms per frame summed over threads; CPU = process CPU time)")
     print_table(speed, "--workers 2 vs 1 (wall clock incl. process start, best of 2)")
     print(f"\nnumpy {np.__version__}, opencv {cv2.__version__}")
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,7 +50,7 @@ from selfodom_data.shards import (
 )
 
 DATASET = "kitti"
-WRITE_PIPELINE = "zarr.core.codec_pipeline.BatchedCodecPipeline"
+READ_AHEAD = 4  # frames decoded ahead of the main thread
 #: Largest gap (s) between IMU samples inside an interval before it is marked invalid, per IMU source.
 MAX_GAP = {"oxts_extract_100hz": 0.05, "oxts_sync_10hz": 0.25}
 INTRINSICS_CONVENTION = ("pixel-centre: 0-based pixel (r, c) has its centre at (u, v) = (c, r); "
@@ -209,12 +210,8 @@ def build_sequence(job: SequenceJob, reporter: Any = None) -> SequenceResult:
     res = SequenceResult(sequence=job.sequence, drive=job.drive, split=job.split, warnings=list(job.notes))
     t_start = time.perf_counter()
     try:
-        import zarr
-
-        # zarr-python's own pipeline: its shard files are byte-identical from run to run, the zarrs
-        # pipeline's are not (chunk order inside a shard follows encoding order; values are the same)
-        with zarr.config.set({"codec_pipeline.path": WRITE_PIPELINE}):
-            _build(job, res, reporter or NullReporter())
+        # (ShardWriter writes with zarr's own codec pipeline even when zarrs is enabled: identical bytes)
+        _build(job, res, reporter or NullReporter())
         res.status = "built"
     except Exception as e:  # noqa: BLE001 - reported per sequence, re-raised by build_kitti
         res.status, res.error = "failed", str(e).splitlines()[0] if str(e) else type(e).__name__
@@ -289,21 +286,43 @@ def _build(job: SequenceJob, res: SequenceResult, reporter: Any) -> None:
     t0 = st.add("setup", t0)
     reporter.start(n, desc=f"kitti {job.sequence}")
     counts = np.zeros(n, dtype=np.int64)
+
+    def read_frame(k: int) -> tuple[np.ndarray, np.ndarray, float]:
+        """Decode image and scan of stored frame k (cv2/numpy release the GIL: runs in a reader thread)."""
+        t = time.perf_counter()
+        f = int(frames[k])
+        img = first if k == 0 else read_image(drive.image_files[f])
+        if img.shape[:2] != (Hs, Ws):
+            raise ImageError(f"{drive.image_files[f]}: image is {img.shape[1]}x{img.shape[0]}, the "
+                             f"drive's first frame is {Ws}x{Hs}")
+        return img, read_velodyne(drive.velo_files[f]), time.perf_counter() - t
+
+    def write_block(b0: int, img_blk: np.ndarray, dep_blk: np.ndarray) -> float:
+        t = time.perf_counter()
+        wr.write_frames(b0, image=img_blk, lidar_depth=dep_blk)
+        return time.perf_counter() - t
+
+    # Three stages overlap: a reader thread decodes the next frames, the main thread projects and
+    # resizes, a writer thread compresses the previous 64-frame block. Blocks are written in order
+    # and their content does not depend on timing, so the bytes are the same as a serial build.
+    # The executors sit inside the ShardWriter block: on an error they finish before it cleans up.
     with ShardWriter(job.out, DATASET, job.sequence, n_frames=n, height=H, width=W, channels=3,
-                     imu_samples=job.imu_samples, attrs=attrs, overwrite=job.overwrite) as wr:
+                     imu_samples=job.imu_samples, attrs=attrs, overwrite=job.overwrite) as wr, \
+            ThreadPoolExecutor(1, thread_name_prefix="kitti-read") as reader, \
+            ThreadPoolExecutor(1, thread_name_prefix="kitti-write") as writer:
+        reads: dict[int, Future] = {}
+        pending: Future | None = None
         for b0 in range(0, n, FRAMES_PER_SHARD):
             b1 = min(n, b0 + FRAMES_PER_SHARD)
             img_blk = np.zeros((b1 - b0, H, W, 3), dtype=np.uint8)
             dep_blk = np.zeros((b1 - b0, H, W), dtype=np.float32)
             for k in range(b0, b1):
+                for j in range(k, min(n, k + READ_AHEAD)):
+                    if j not in reads:
+                        reads[j] = reader.submit(read_frame, j)
+                img, pts, dt = reads.pop(k).result()
+                st.t["read_decode"] += dt
                 t0 = time.perf_counter()
-                f = int(frames[k])
-                img = first if k == 0 else read_image(drive.image_files[f])
-                if img.shape[:2] != (Hs, Ws):
-                    raise ImageError(f"{drive.image_files[f]}: image is {img.shape[1]}x{img.shape[0]}, the "
-                                     f"drive's first frame is {Ws}x{Hs}")
-                pts = read_velodyne(drive.velo_files[f])
-                t0 = st.add("read_decode", t0)
                 # == resize_sparse_depth(project_to_depth(pts, P_velo, Hs, Ws), W, H), one scatter
                 dep_blk[k - b0] = project_to_resized_depth(pts, P_velo, Hs, Ws, H, W)
                 counts[k] = int(np.count_nonzero(dep_blk[k - b0]))
@@ -311,9 +330,11 @@ def _build(job: SequenceJob, res: SequenceResult, reporter: Any) -> None:
                 img_blk[k - b0] = cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA)
                 st.add("resize", t0)
                 reporter.update(1)
-            t0 = time.perf_counter()
-            wr.write_frames(b0, image=img_blk, lidar_depth=dep_blk)
-            st.add("write", t0)
+            if pending is not None:
+                st.t["write"] += pending.result()
+            pending = writer.submit(write_block, b0, img_blk, dep_blk)
+        if pending is not None:
+            st.t["write"] += pending.result()
         t0 = time.perf_counter()
         wr.write("timestamp", ts)
         wr.write("frame_index", frames)
