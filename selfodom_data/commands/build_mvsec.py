@@ -9,6 +9,7 @@ import typer
 
 from selfodom_data.cli import build_app, fail
 from selfodom_data.commands import label_kwargs
+from selfodom_data.commands.label import Device, EpsMode, Output
 
 
 class PoseSource(StrEnum):
@@ -46,10 +47,10 @@ def build_mvsec_cmd(
     depth_model: Path = typer.Option(None, "--depth-model",
                                      help="TorchScript depth model: label every store after building."),
     label_batch_size: int = typer.Option(8, help="Batch size of the labelling pass."),
-    label_eps_mode: str = typer.Option("frame", help="Labelling: frame | sequence (see `label --eps-mode`)."),
+    label_eps_mode: EpsMode = typer.Option(EpsMode.frame, help="Labelling: per-frame ε or one per sequence."),
     label_min_points: int = typer.Option(200, help="Labelling: fewer LIDAR pixels -> sequence median."),
-    label_device: str = typer.Option("cpu", help="Labelling: cpu | cuda."),
-    label_output: str = typer.Option("depth", help="Labelling: the model returns depth | disparity."),
+    label_device: Device = typer.Option(Device.cpu, help="Labelling device."),
+    label_output: Output = typer.Option(Output.depth, help="Labelling: what the model returns."),
     workers: int = typer.Option(1, help="Sequences built at once, one process each."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Rebuild sequences that are already complete."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars."),
