@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from selfodom_data.shards import scale_intrinsics  # noqa: F401  (the contract's K rule, re-exported here)
+
 
 def _nearest_scatter(lin: np.ndarray, depth: np.ndarray, size: int) -> np.ndarray:
     """Flat float32 image of ``size`` pixels with the smallest depth per linear index, 0 elsewhere."""
@@ -133,18 +135,6 @@ def resize_sparse_depth(depth: np.ndarray, out_width: int, out_height: int) -> n
     lin = rr * int(out_width) + cc
     vals = d[r, c].astype(np.float32)
     return _nearest_scatter(lin, vals, int(out_height) * int(out_width)).reshape(out_height, out_width)
-
-
-def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
-    """Intrinsics (3,3) or projection (3,4) for an image resized by ``sx`` (x) and ``sy`` (y).
-
-    Pixel-centre convention (0-based centres, as ``cv2.resize``): ``K' = S · K`` with
-    ``S = [[sx, 0, (sx-1)/2], [0, sy, (sy-1)/2], [0, 0, 1]]``, i.e. ``fx' = sx·fx``,
-    ``cx' = (cx + 0.5)·sx - 0.5``. Convert a KITTI ``P_rect``/``K`` with :func:`one_based_to_centre` first.
-    """
-    M = np.asarray(K, dtype=np.float64)
-    S = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
-    return S @ M
 
 
 def one_based_to_centre(K: np.ndarray) -> np.ndarray:

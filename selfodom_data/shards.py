@@ -285,6 +285,20 @@ def _jsonable(d: Mapping[str, Any]) -> dict[str, Any]:
     return {str(k): conv(v) for k, v in d.items()}
 
 
+def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """Intrinsics (3,3) or projection (3,4) for an image resized by ``sx`` (x) and ``sy`` (y).
+
+    Pixel-centre convention (0-based centres, as ``cv2.resize``): ``K' = S · K`` with
+    ``S = [[sx, 0, (sx-1)/2], [0, sy, (sy-1)/2], [0, 0, 1]]``, i.e. ``fx' = sx·fx``,
+    ``cx' = (cx + 0.5)·sx - 0.5``. This is the rule behind the stored ``intrinsics`` of every builder and
+    the trainer's on-the-fly resize. Convert a KITTI ``P_rect``/``K`` with
+    ``selfodom_data.projection.one_based_to_centre`` first.
+    """
+    M = np.asarray(K, dtype=np.float64)
+    S = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+    return S @ M
+
+
 # ----------------------------------------------------------------------------------------------- index
 @dataclass(frozen=True)
 class IndexEntry:

@@ -28,7 +28,15 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from selfodom_data.shards import ShardError, ShardStore, compute_window_starts, enable_zarrs, open_stores
+from selfodom_data.shards import (
+    ShardError,
+    ShardStore,
+    compute_window_starts,
+    enable_zarrs,
+    open_stores,
+    scale_intrinsics,
+)
+from selfodom_model.geometry import imu_to_camera
 
 
 class LabelsMissingError(ShardError):
@@ -41,20 +49,6 @@ def label_help(shards: str | Path) -> str:
 
 
 # ------------------------------------------------------------------------------------------- pure maths
-def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
-    """K for an image resized by (sx, sy) with pixel centres at integer coordinates.
-
-    A resize with ``align_corners=False`` maps old pixel coordinate u to ``(u + 0.5) * sx - 0.5``, so
-    ``fx' = sx fx``, ``cx' = sx (cx + 0.5) - 0.5`` (same for y)."""
-    K = np.asarray(K, dtype=np.float64).copy()
-    K[0, 0] *= sx
-    K[0, 1] *= sx
-    K[0, 2] = sx * (K[0, 2] + 0.5) - 0.5
-    K[1, 1] *= sy
-    K[1, 2] = sy * (K[1, 2] + 0.5) - 0.5
-    return K
-
-
 def relative_poses(pose: np.ndarray) -> np.ndarray:
     """Poses ``T_world_cam`` (n,4,4) -> ``T_i_ip1 = inv(T_world_i) @ T_world_ip1`` (n-1,4,4)."""
     pose = np.asarray(pose, dtype=np.float64)
@@ -64,15 +58,14 @@ def relative_poses(pose: np.ndarray) -> np.ndarray:
 def imu_to_frame(imu: np.ndarray, T_cam_imu: np.ndarray, frame: str) -> np.ndarray:
     """IMU readings (..., 6) in the IMU body frame -> the frame the network sees (``camera`` or ``imu``).
 
-    Rotation only (R_cam_imu applied to acceleration and angular rate); lever-arm terms neglected."""
+    Rotation only (``selfodom_model.geometry.imu_to_camera``); lever-arm terms neglected."""
     if frame == "imu":
         return np.asarray(imu, dtype=np.float32)
     if frame != "camera":
         raise ValueError(f"imu_frame must be camera or imu, got {frame!r}")
-    R = np.asarray(T_cam_imu, dtype=np.float64)[:3, :3]
-    imu = np.asarray(imu, dtype=np.float64)
-    out = np.concatenate([imu[..., :3] @ R.T, imu[..., 3:6] @ R.T], axis=-1)
-    return out.astype(np.float32)
+    out = imu_to_camera(torch.from_numpy(np.asarray(imu, dtype=np.float64)),
+                        torch.from_numpy(np.asarray(T_cam_imu, dtype=np.float64)))
+    return out.numpy().astype(np.float32)
 
 
 def jitter_params(rng: np.random.Generator, prob: float, brightness: float, contrast: float,
