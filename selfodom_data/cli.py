@@ -1,8 +1,9 @@
 """``selfodom-data``: build, synth, label, report, inspect. Thin: options in, library calls out.
 
-Each command lives in ``selfodom_data/commands/<name>.py`` and registers itself on the apps below;
-heavy libraries (open3d, torch, h5py, pykitti) are imported inside the command functions so that
-``--help`` stays fast.
+Each command lives in ``selfodom_data/commands/<name>.py`` (a dataset's own commands, ``build <name>`` and
+``synth <name>``, in its sub-package: ``selfodom_data/datasets/<name>/cli_*.py``) and registers itself on
+the apps below; heavy libraries (open3d, torch, h5py, pykitti, rosbags) are imported inside the command
+functions so that ``--help`` stays fast.
 """
 
 from __future__ import annotations
@@ -56,10 +57,14 @@ def fail(msg: str, code: int = 1) -> None:
 
 
 def _register() -> None:
-    from selfodom_data import commands
+    from selfodom_data import commands, datasets
 
     for mod in sorted(m.name for m in pkgutil.iter_modules(commands.__path__)):
         importlib.import_module(f"selfodom_data.commands.{mod}")
+    for package in datasets.REGISTRY.values():
+        path = importlib.import_module(package).__path__
+        for mod in sorted(m.name for m in pkgutil.iter_modules(path) if m.name.startswith("cli_")):
+            importlib.import_module(f"{package}.{mod}")
 
 
 _register()

@@ -19,7 +19,7 @@ from typer.testing import CliRunner
 
 from selfodom_data.build import run_job
 from selfodom_data.cli import app
-from selfodom_data.datasets.kitti.build import SequenceJob, build_kitti, build_sequence
+from selfodom_data.datasets.kitti.build import SequenceJob, build_kitti
 from selfodom_data.datasets.kitti.calibration import KittiInputError
 from selfodom_data.shards import ShardError, ShardStore, open_stores, read_index
 
@@ -459,7 +459,7 @@ def test_build_sequence_reports_instead_of_raising(kitti_raw_sample, tmp_path):
         stride=1,
         imu_samples=3,
     )
-    res = run_job(build_sequence, job)
+    res = run_job(job)
     assert res.status == "failed" and "raw drive not found" in res.error
     assert isinstance(res.exception, KittiInputError)
     assert math.isfinite(res.seconds)

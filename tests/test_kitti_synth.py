@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from selfodom_data.build import run_job
-from selfodom_data.datasets.kitti.build import SequenceJob, build_kitti, build_sequence
+from selfodom_data.datasets.kitti.build import SequenceJob, build_kitti
 from selfodom_data.datasets.kitti.reader import open_drive, read_velodyne
 from selfodom_data.geometry import one_based_to_centre, rebase, resize_sparse_depth, scale_intrinsics
 from selfodom_data.projection import project_to_depth
@@ -133,7 +133,7 @@ def test_odometry_pose_source(synth, tmp_path):
         imu_samples=6,
         odometry_pose_file=str(tmp_path / "poses" / "09.txt"),
     )
-    res = run_job(build_sequence, job)
+    res = run_job(job)
     assert res.status == "built", res.error
     s = ShardStore(res.path)
     assert s.attrs["pose_source"] == "odometry_poses"

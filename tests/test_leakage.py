@@ -17,6 +17,7 @@ from label_fixtures import make_store
 from typer.testing import CliRunner
 
 from selfodom_data.build.runner import check_build_leakage, planned_use
+from selfodom_data.datasets.kitti import facts as kitti_facts
 from selfodom_data.manifest import load_manifest
 from selfodom_data.shards import (
     LeakageError,
@@ -87,7 +88,12 @@ def test_overlap_rule():
     ) and "frame times 150.000..150.000 s" in m.message
     assert trains("train", None) and trains("val", None) and not trains("unassigned", None)
     assert not trains("test", None) and trains("unassigned", ["train", "unassigned"])
-    assert raw_source({"raw_drive": D09}) == D09 and raw_source({"source": f"{D09}_sync"}) == D09
+    K = {"dataset": "kitti"}
+    assert raw_source({**K, "raw_drive": D09}) == D09 and raw_source({**K, "source": f"{D09}_sync"}) == D09
+    assert raw_source({"raw_drive": D09}) is None  # no dataset, no raw_source attribute: not checked
+    # a store that names its raw source itself (any dataset, e.g. a ROS bag recording)
+    own = {"dataset": "anything", "raw_source": "rosbag/run1", "raw_unit": "s"}
+    assert raw_source(own) == "rosbag/run1"
     assert raw_source({"source": "synthetic", "dataset": "kitti"}) is None
     assert (
         raw_source({"dataset": "mvsec", "source": "mvsec", "sequence": "outdoor_day1"})
@@ -182,7 +188,7 @@ def test_build_guard_on_planned_jobs(tmp_path):
     from selfodom_data.datasets.mvsec.build import MvsecJob
 
     mf = load_manifest()
-    seqs = mf.kitti_sequences()
+    seqs = kitti_facts.sequences(mf)
     raw = fake_raw(tmp_path / "raw", [s.drive for s in seqs.values() if s.split != "excluded"])
     out = tmp_path / "out"
     jobs = plan_jobs(raw, out, manifest=mf)  # every manifest sequence: quiet
@@ -208,7 +214,7 @@ def test_build_guard_on_planned_jobs(tmp_path):
         root=str(raw),
         width=8,
         height=8,
-        config=mf.mvsec(),
+        config=mf.section("mvsec"),
     )
     u = planned_use(job)
     assert (u.source, u.start, u.end) == ("mvsec/outdoor_night3", 25, 5428)

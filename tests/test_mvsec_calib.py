@@ -8,6 +8,7 @@ import zipfile
 import numpy as np
 import pytest
 
+from selfodom_data.datasets.mvsec import facts as mvsec_facts
 from selfodom_data.datasets.mvsec.build import frame_range, nearest_within
 from selfodom_data.datasets.mvsec.calibration import find_calibration, load_calibration
 from selfodom_data.datasets.mvsec.reader import MvsecError, detect_scan_layout
@@ -166,7 +167,7 @@ def test_nearest_within():
 
 
 def test_frame_range_manifest_and_clamp():
-    seqs = load_manifest().mvsec_sequences()
+    seqs = mvsec_facts.sequences(load_manifest())
     day1, night3 = seqs["outdoor_day1"], seqs["outdoor_night3"]
     assert frame_range(day1, 6000, synthetic=False) == (500, 5134)
     assert frame_range(day1, 3000, synthetic=False) == (500, 2999)  # clamped to the file

@@ -111,4 +111,5 @@ def test_wheel_finds_the_bundled_demo_config_from_another_folder(site, tmp_path)
     path, window = r.stdout.split()
     assert Path(path) == site / "selfodom_model" / "pipelines" / "demo.yaml" and window == "3"
     r = _run(site, "from selfodom_model.training.config import config_file; config_file('nope')", tmp_path)
-    assert r.returncode == 1 and "not a bundled pipeline: demo, kitti_vio, kitti_vo, mvsec_vio" in r.stderr
+    listed = "not a bundled pipeline: demo, kitti_vio, kitti_vo, mvsec_vio, vio, vo"
+    assert r.returncode == 1 and listed in r.stderr

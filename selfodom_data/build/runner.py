@@ -1,10 +1,13 @@
-"""One build runner for every dataset: jobs, the spawn pool, skip/resume, the label pass, the summary.
+"""One build runner for every dataset: jobs, the spawn pool, skip/resume, the writer and its threads, the
+commit, the label pass, the summary.
 
-A dataset supplies two picklable, module-level functions and a job type (a :class:`Job` subclass):
-
-- ``build_sequence(job, reporter) -> SequenceResult``: build one store (raise on bad input: the runner
-  records the error; nothing of that store is left, the writer is atomic);
-- ``describe_store(job, store) -> SequenceResult``: the summary row of an already complete store.
+A dataset (:class:`selfodom_data.datasets.base.Dataset`, found by ``job.dataset`` in the registry) plans
+its jobs (a :class:`Job` subclass each) and opens one sequence as a
+:class:`~selfodom_data.datasets.base.SequencePlan`; :func:`write_sequence` does the rest of one store:
+the :class:`~selfodom_data.shards.ShardWriter`, a reader thread that decodes ``READ_AHEAD`` frames ahead,
+the dataset's per-frame work in the calling thread, a writer thread that compresses each finished frame
+(at most ``WRITE_BEHIND`` waiting), the frame table, the commit. Bad input raises; the runner records the
+error and nothing of that store is left (the writer is atomic).
 
 :func:`run_build` skips complete stores (unless ``overwrite``), builds the rest (one process per sequence
 with ``workers > 1``, spawned: forked children deadlock in OpenCV once the parent used cv2's thread pool),
@@ -15,17 +18,30 @@ and raises the error of a single failed sequence (or :class:`BuildError` for sev
 from __future__ import annotations
 
 import logging
-import math
 import os
 import pickle
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections import deque
+from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from selfodom_data.shards import INDEX_NAME, ShardError, ShardStore, read_index, rebuild_index, store_path
+import numpy as np
+
+from selfodom_data.datasets import get_dataset
+from selfodom_data.datasets.base import TABLE_ARRAYS, SequencePlan
+from selfodom_data.shards import (
+    INDEX_NAME,
+    ShardError,
+    ShardStore,
+    ShardWriter,
+    read_index,
+    rebuild_index,
+    store_path,
+)
 from selfodom_data.shards.leakage import (
     TEST_SPLITS,
     Overlap,
@@ -39,6 +55,9 @@ from selfodom_data.shards.leakage import (
 from .progress import NullReporter, ProgressHub, Reporter, print_summary, render_summary
 
 log = logging.getLogger(__name__)
+
+READ_AHEAD = 4  # frames decoded ahead of the main thread
+WRITE_BEHIND = 8  # frames waiting for the writer thread at most
 
 #: Columns every dataset's summary starts with (key, header); datasets add their own after them.
 COMMON_COLUMNS = [
@@ -69,6 +88,11 @@ class Job:
     @property
     def store(self) -> Path:
         return store_path(self.out, self.dataset, self.sequence)
+
+    def planned_use(self) -> RawUse | None:
+        """The raw frames this job will read, before it runs (None: unknown, not checked); datasets
+        override it."""
+        return None
 
 
 @dataclass
@@ -116,14 +140,93 @@ class SequenceResult:
         return [f"{self.sequence}: {x}" for x in lines]
 
 
-BuildFn = Callable[[Any, Reporter], SequenceResult]
-DescribeFn = Callable[[Any, ShardStore], SequenceResult]
-
 # Python warnings raised while building that are library noise, not notes about the data.
 _NOISE = (DeprecationWarning, PendingDeprecationWarning, FutureWarning, ImportWarning, ResourceWarning)
 
 
-def run_job(build_fn: BuildFn, job: Job, reporter: Reporter | None = None) -> SequenceResult:
+def build_sequence(job: Job, reporter: Reporter) -> SequenceResult:
+    """Build one store: the job's dataset opens the sequence, :func:`write_sequence` writes it."""
+    plan = get_dataset(job.dataset).open_sequence(job)
+    return write_sequence(job, plan, reporter)
+
+
+def write_sequence(job: Job, plan: SequencePlan, reporter: Reporter) -> SequenceResult:
+    """Write the store of one planned sequence (see the module docstring) and commit it.
+
+    Three stages overlap: a reader thread runs ``plan.read_frame`` for the next frames, the calling thread
+    ``plan.make_frame``, a writer thread compresses each finished frame at once (the shard writer streams:
+    a shard file is written when its last frame is in), so the build ends one frame after the last
+    decode. The bytes do not depend on timing or order: the same as a serial build. The executors sit
+    inside the ShardWriter block: on an error they finish before it cleans up.
+    """
+    res = SequenceResult(job.dataset, job.sequence, job.split, warnings=list(plan.warnings))
+    st = dict(plan.stages)
+    st.setdefault("read_decode", 0.0)
+    st.setdefault("write", 0.0)
+    n = int(plan.n_frames)
+    try:
+        reporter.start(n, desc=plan.desc or f"{job.dataset} {job.sequence}")
+
+        def read_frame(k: int) -> tuple[Any, float]:
+            t = time.perf_counter()
+            return plan.read_frame(k), time.perf_counter() - t
+
+        def write_frame(k: int, img: np.ndarray, dep: np.ndarray) -> float:
+            t = time.perf_counter()
+            wr.write_frames(k, image=img[None], lidar_depth=dep[None])
+            return time.perf_counter() - t
+
+        with (
+            ShardWriter(
+                job.out,
+                job.dataset,
+                job.sequence,
+                n_frames=n,
+                height=plan.height,
+                width=plan.width,
+                channels=plan.channels,
+                imu_samples=plan.imu_samples,
+                attrs=plan.attrs,
+                overwrite=job.overwrite,
+            ) as wr,
+            ThreadPoolExecutor(1, thread_name_prefix=f"{job.dataset}-read") as reader,
+            ThreadPoolExecutor(1, thread_name_prefix=f"{job.dataset}-write") as writer,
+        ):
+            reads: dict[int, Future] = {}
+            writes: deque[Future] = deque()
+            for k in range(n):
+                for j in range(k, min(n, k + READ_AHEAD)):
+                    if j not in reads:
+                        reads[j] = reader.submit(read_frame, j)
+                raw, dt = reads.pop(k).result()
+                st["read_decode"] += dt
+                img, dep = plan.make_frame(k, raw)
+                while len(writes) >= WRITE_BEHIND:  # bounded memory: wait for the oldest frame's write
+                    st["write"] += writes.popleft().result()
+                writes.append(writer.submit(write_frame, k, img, dep))
+                reporter.update(1)
+            while writes:
+                st["write"] += writes.popleft().result()
+            t0 = time.perf_counter()
+            extra = dict(plan.finish(wr.lidar_returns)) if plan.finish is not None else {}
+            wr.write_arrays(**{k: plan.table[k] for k in TABLE_ARRAYS})
+            if extra:
+                wr.set_attrs(**extra)
+            final = wr.commit()
+            st["write"] += time.perf_counter() - t0
+    finally:
+        if plan.close is not None:
+            plan.close()
+    reporter.close(f"{n} frames")
+    if plan.after_commit is not None:
+        plan.after_commit(final)
+    res.frames, res.windows, res.path = n, int(len(plan.table["window_start"])), str(final)
+    res.info = dict(plan.info)
+    res.stages = st
+    return res
+
+
+def run_job(job: Job, reporter: Reporter | None = None) -> SequenceResult:
     """Build one sequence; never raises for bad input (the result carries the error and the exception).
 
     Warnings raised while building are re-emitted and listed in ``result.warnings``."""
@@ -131,7 +234,7 @@ def run_job(build_fn: BuildFn, job: Job, reporter: Reporter | None = None) -> Se
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            res = build_fn(job, reporter or NullReporter())
+            res = build_sequence(job, reporter or NullReporter())
             res.status = "built"
         except Exception as e:  # noqa: BLE001 - reported per sequence, re-raised by run_build
             res = SequenceResult(job.dataset, job.sequence, job.split, warnings=list(job.notes))
@@ -171,8 +274,6 @@ def complete_store(job: Job) -> ShardStore | None:
 
 def run_build(
     jobs: Sequence[Job],
-    build_fn: BuildFn,
-    describe_fn: DescribeFn,
     out: str | Path,
     *,
     workers: int = 1,
@@ -181,19 +282,20 @@ def run_build(
     label_kwargs: dict[str, Any] | None = None,
     progress: bool = True,
     summary: bool = True,
-    title: str = "build",
-    columns: Sequence[tuple[str, str]] = (),
     leakage_reference: Sequence[RawUse] = (),
     allow_leakage: bool = False,
 ) -> list[SequenceResult]:
     """Build ``jobs`` into ``out`` (see the module docstring); one result per job, in job order.
 
-    ``columns``: the dataset's own summary columns (keys of ``SequenceResult.info``). Before anything is
-    written, the split-leakage guard (:func:`check_build_leakage`) checks the jobs against the stores in
-    ``out`` and ``leakage_reference`` (the manifest's split ranges): ``LeakageError`` unless
-    ``allow_leakage`` (then a ``LeakageWarning``).
+    The summary's title and the datasets' own columns (keys of ``SequenceResult.info``) come from the
+    jobs' datasets. Before anything is written, the split-leakage guard (:func:`check_build_leakage`)
+    checks the jobs against the stores in ``out`` and ``leakage_reference`` (the manifest's split
+    ranges): ``LeakageError`` unless ``allow_leakage`` (then a ``LeakageWarning``).
     """
     check_build_leakage(jobs, out, reference=leakage_reference, allow=allow_leakage)
+    dsets = [get_dataset(d) for d in dict.fromkeys(j.dataset for j in jobs)]
+    title = " + ".join(d.title for d in dsets) or "build"
+    columns = list(dict.fromkeys(c for d in dsets for c in d.summary_columns))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rebuild_index(out)  # repairs an index left stale by a crash between store rename and index write
@@ -202,7 +304,7 @@ def run_build(
     for i, j in enumerate(jobs):
         st = None if overwrite else complete_store(j)
         if st is not None:
-            results[i] = describe_fn(j, st)
+            results[i] = get_dataset(j.dataset).describe_store(j, st)
             results[i].status = "skipped"
             results[i].warnings.insert(0, "already complete (use --overwrite to rebuild)")
         else:
@@ -214,14 +316,12 @@ def run_build(
     with ProgressHub(enabled=progress, unit="frame", processes=workers > 1, context=ctx) as hub:
         if workers == 1:
             for i in todo:
-                results[i] = run_job(build_fn, jobs[i], hub.reporter(jobs[i].sequence))
+                results[i] = run_job(jobs[i], hub.reporter(jobs[i].sequence))
         else:
             from concurrent.futures import ProcessPoolExecutor
 
             with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init) as ex:
-                futs = {
-                    i: ex.submit(run_job, build_fn, jobs[i], hub.reporter(jobs[i].sequence)) for i in todo
-                }
+                futs = {i: ex.submit(run_job, jobs[i], hub.reporter(jobs[i].sequence)) for i in todo}
                 for i, fut in futs.items():
                     results[i] = fut.result()
     rebuild_index(out)  # parallel commits may race on index.json; the final scan is authoritative
@@ -247,32 +347,8 @@ def run_build(
 
 
 def planned_use(job: Job) -> RawUse | None:
-    """The raw frames a build job will read, before it runs (None: unknown, not checked).
-
-    KITTI jobs: their raw drive and manifest range (``start``/``end``; None = from 0 / to the drive's
-    end). MVSEC jobs: the recording ``mvsec/<sequence>`` and its GT-frame range (the manifest's, all, or
-    the explicit tuple).
-    """
-    label = f"{job.dataset}/{job.sequence} (to be built at {job.store})"
-    drive = getattr(job, "drive", None)
-    if drive:
-        start, end = getattr(job, "start", None), getattr(job, "end", None)
-        return RawUse(
-            label, job.split, str(drive), start or 0, math.inf if end is None else end, planned=True
-        )
-    if job.dataset == "mvsec":
-        frames = getattr(job, "frames", "manifest")
-        if isinstance(frames, tuple | list):
-            start, end = int(frames[0]), int(frames[1])
-        elif frames == "manifest":
-            entry = (getattr(job, "config", {}) or {}).get("sequences", {}).get(job.sequence, {})
-            start, end = int(entry.get("start", 0)), entry.get("end")
-        else:
-            start, end = 0, None
-        return RawUse(
-            label, job.split, f"mvsec/{job.sequence}", start, math.inf if end is None else end, planned=True
-        )
-    return None
+    """The raw frames a build job will read, before it runs (:meth:`Job.planned_use`; None: unknown)."""
+    return job.planned_use()
 
 
 def check_build_leakage(

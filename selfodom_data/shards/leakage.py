@@ -1,33 +1,34 @@
 """The split-leakage guard: no raw frame used for training may lie inside a test split's raw frame range.
 
-Rule. Every store (and every manifest entry, every planned build job) uses frames of one **raw source**:
+Rule. Every store (and every manifest entry, every planned build job) uses frames of one **raw source**,
+which the store's dataset names (:class:`RawFacts`): a store that records ``raw_source`` (and ``raw_unit``,
+optionally ``raw_frame_range``) in its attributes says it itself; for the others the dataset's own rule
+(``Dataset.raw_facts`` of its sub-package in :mod:`selfodom_data.datasets`, found by the store's
+``dataset`` attribute) reads it from the attributes it wrote (for example the raw drive of a store built
+from a KITTI drive, or the recording of a store built from an MVSEC sequence). Frames are the stored
+``frame_index`` (unit ``frame``) or the frame times ``timestamp`` (unit ``s``: stores of one recording are
+then compared by time); ``raw_frame_range`` replaces ``frame_index`` where the stored frame numbers count
+something else than the source's frames. Stores from the same raw source share it, so a training store
+built from the raw drive of a test sequence is caught whatever it was built as.
 
-* KITTI: the raw drive (store attribute ``raw_drive``, else a ``source`` like ``2011_09_30_drive_0033_sync``),
-  frames = raw frame numbers (``frame_index``). Odometry sequences, ``--drive`` stores and any other dataset
-  built from the same drive share the source, so an Eigen-style list of raw drives added with ``--drive …
-  --split train`` is compared with the odometry test sequences 09 and 10 (drives 0033 and 0034 of
-  2011_09_30).
-* MVSEC: the recording, ``<source>/<sequence>`` (``mvsec/outdoor_night3``; synthetic files
-  ``synthetic/...``), frames = GT-depth frame numbers (``frame_index``, as in the manifest) and frame
-  times (``timestamp``, seconds on the recording's clock): two stores of a recording are compared by time.
-
-A test store or entry covers the inclusive range [first, last] of its frames (numbers; MVSEC stores: times).
+A test store or entry covers the inclusive range [first, last] of its frames (numbers or times).
 A training store **leaks** when one of its frames lies inside a test range of the same source; a planned
 job (frames not read yet) when its planned range intersects one. Which splits train: ``train_splits``, by
 default every split except the test splits, ``unassigned`` and ``excluded``.
 
-This module imports only numpy and zarr (the trainer uses :func:`check_split_leakage`).
+This module imports only numpy and zarr (the trainer uses :func:`check_split_leakage`); a dataset's rule
+is looked up in the registry when a store does not name its raw source.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import re
 import warnings
-from collections.abc import Collection, Iterable, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -41,7 +42,6 @@ TEST_SPLITS = ("test",)
 #: Splits that never train (a store in them is not checked unless named in ``train_splits``).
 UNTRAINED_SPLITS = ("unassigned", "excluded")
 UNITS = ("frame", "s")
-_DRIVE = re.compile(r"^(\d{4}_\d{2}_\d{2}_drive_\d{4})(_sync)?$")
 OVERRIDE_HINT = "override with --allow-leakage (training: allow_leakage=true, recorded in the run's metadata)"
 
 
@@ -62,7 +62,7 @@ class RawUse:
     store also carries its exact ``frames`` (numbers) and ``times`` (seconds), which the training side uses.
     """
 
-    label: str  # e.g. "store kitti/09 (shards/kitti/09.zarr)", "sequence kitti/09 (data_manifest.yaml …)"
+    label: str  # e.g. "store <dataset>/09 (shards/<dataset>/09.zarr)", "sequence <dataset>/09 (<manifest> …)"
     split: str
     source: str  # the raw source id (see the module docstring)
     start: float = 0.0
@@ -111,34 +111,52 @@ def _span(a: float, b: float, unit: str) -> str:
 
 
 # ------------------------------------------------------------------------------------ raw sources
-def raw_source(attrs: dict) -> str | None:
+@dataclass(frozen=True)
+class RawFacts:
+    """The raw source a store used: its id, the unit its frames are compared in (``frame``: the stored
+    ``frame_index``; ``s``: the stored ``timestamp``) and, where the stored frame numbers count something
+    else, the inclusive raw frame range used instead of them."""
+
+    source: str
+    unit: str = "frame"
+    frame_range: tuple[int, int] | None = None
+
+
+def raw_facts(attrs: Mapping[str, Any]) -> RawFacts | None:
+    """The raw source of a store from its attributes: ``raw_source`` / ``raw_unit`` /
+    ``raw_frame_range`` when it records them, else its dataset's rule (None: unknown, not checked)."""
+    src = attrs.get("raw_source")
+    if src:
+        rng = attrs.get("raw_frame_range")
+        fr = (int(rng[0]), int(rng[1])) if rng else None
+        return RawFacts(str(src), str(attrs.get("raw_unit") or "frame"), fr)
+    from selfodom_data.datasets import find_dataset  # the registry: light, no dataset reader imported
+
+    ds = find_dataset(str(attrs.get("dataset", "")))
+    return ds.raw_facts(attrs) if ds is not None else None
+
+
+def raw_source(attrs: Mapping[str, Any]) -> str | None:
     """The raw source id of a store from its attributes, or None when it has none (e.g. test fixtures)."""
-    drive = attrs.get("raw_drive")
-    if drive:
-        m = _DRIVE.match(str(drive))
-        return m.group(1) if m else str(drive)
-    if attrs.get("dataset") == "mvsec":
-        return f"{attrs.get('source') or 'mvsec'}/{attrs.get('sequence')}"
-    m = _DRIVE.match(str(attrs.get("source", "")))
-    return m.group(1) if m else None
+    f = raw_facts(attrs)
+    return f.source if f is not None else None
 
 
 def store_use(store: ShardStore) -> RawUse | None:
     """The raw frames of a complete store (None: no known raw source, not checked)."""
-    src = raw_source(store.attrs)
-    if src is None:
+    facts = raw_facts(store.attrs)
+    if facts is None:
         return None
+    src = facts.source
     frames = np.asarray(store["frame_index"], dtype=np.int64)
     times = np.asarray(store["timestamp"], dtype=np.float64)
-    a = store.attrs
-    if a.get("dataset") == "mvsec" and a.get("clock") == "image" and a.get("frame_range"):
-        # image clock: frame_index counts images; the manifest counts GT-depth frames, the span used
-        lo, hi = (int(v) for v in a["frame_range"])
+    if facts.frame_range is not None:
+        lo, hi = facts.frame_range
         frames = np.arange(lo, hi + 1, dtype=np.int64)
     label = f"store {store.dataset}/{store.sequence} ({store.path})"
     if not len(frames):
         return RawUse(label, store.split, src, 0, -1, frames=frames, times=times)
-    if store.dataset == "mvsec":  # a recording's stores share its clock: compare by time
+    if facts.unit == "s":  # a recording's stores share its clock: compare by time
         return RawUse(label, store.split, src, float(times.min()), float(times.max()), "s", frames, times)
     return RawUse(label, store.split, src, float(frames.min()), float(frames.max()), "frame", frames, times)
 

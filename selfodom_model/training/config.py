@@ -3,13 +3,14 @@
 Every option of a training run lives in :class:`Config`. A run resolves it once (defaults <- YAML file
 <- command-line flags <- ``key=value`` overrides) and saves the result to ``RUN/config.yaml``, which
 loads back into the same Config (``load_config(RUN/config.yaml)``). The bundled configs (``kitti_vio``,
-``kitti_vo``, ``mvsec_vio``, ``demo``) are found by :func:`pipeline_path`.
+``kitti_vo``, ``mvsec_vio``, the generic ``vio`` and ``vo``, ``demo``) are found by :func:`pipeline_path`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
+import re
 import types
 import typing
 from dataclasses import asdict, dataclass, field, fields
@@ -37,7 +38,7 @@ class Config:
 
     # ---------------------------------------------------------------- data
     shards: str = ""  # SHARDS root (set from the command line)
-    dataset: str = "auto"  # kitti | mvsec | auto (= every dataset in the shards)
+    dataset: str = "auto"  # a dataset of the shards' index.json | auto (= every dataset in the shards)
     split: str = "train"  # shard split(s) the windows are drawn from ("train,unassigned")
     sequences: list[str] | None = None  # restrict to these sequence ids (None = all of the split)
     window: int = 5  # n: frames per window (paper: 3, 5 or 7)
@@ -151,8 +152,8 @@ class Config:
             bad("stage", f"must be one of {', '.join(STAGES)}")
         if self.imu_frame not in ("camera", "imu"):
             bad("imu_frame", "must be camera or imu")
-        if self.dataset not in ("auto", "kitti", "mvsec"):
-            bad("dataset", "must be auto, kitti or mvsec")
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", str(self.dataset)):
+            bad("dataset", "must be auto or the name of a dataset in the shards (index.json lists them)")
         if self.window < 2:
             bad("window", "a window needs at least 2 frames")
         if (self.height is None) != (self.width is None):

@@ -46,7 +46,7 @@ from selfodom_data.shards import (
 )
 from selfodom_model.geometry import imu_to_camera
 
-from .config import Config, pipeline_path
+from .config import Config, bundled_pipelines, pipeline_path
 
 __all__ = [
     "LabelsMissingError",
@@ -576,16 +576,19 @@ def check_labels(cfg: Config) -> None:
 
 
 def default_pipeline(shards: str | Path, split: str = "train") -> Path:
-    """The bundled config that fits the shards: MVSEC -> mvsec_vio, KITTI with valid IMU -> kitti_vio,
-    else kitti_vo."""
+    """The bundled config that fits the shards, by the datasets they hold and their IMU: for one dataset
+    ``<dataset>_vio`` when some store has valid IMU intervals, else ``<dataset>_vo``, falling back to the
+    other of the two where the dataset has only one; else (several datasets, or a dataset without a
+    bundled config of its own) the generic ``vio`` / ``vo``."""
     stores = open_split(shards, split)
     if not stores:
         raise ShardError(f"{shards}: no {split} sequences in index.json")
-    datasets = {s.dataset for s in stores}
-    if datasets == {"mvsec"}:
-        return pipeline_path("mvsec_vio")
+    datasets = sorted({s.dataset for s in stores})
     imu = any(read_meta(s).imu_ok for s in stores)
-    return pipeline_path("kitti_vio" if imu else "kitti_vo")
+    kinds = ("vio", "vo") if imu else ("vo", "vio")
+    own = [f"{datasets[0]}_{k}" for k in kinds] if len(datasets) == 1 else []
+    bundled = set(bundled_pipelines())
+    return pipeline_path(next((n for n in own if n in bundled), kinds[0]))
 
 
 def imu_statistics(ds: WindowDataset, frame: str) -> tuple[np.ndarray, np.ndarray]:

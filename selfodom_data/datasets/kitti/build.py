@@ -1,35 +1,37 @@
 """KITTI raw -> one windowed zarr shard store per sequence (``selfodom-data build kitti``).
 
-The dataset half of a build (the runner, :mod:`selfodom_data.build.runner`, owns the rest): plan the jobs
-(:func:`plan_jobs`) and build one sequence (:func:`build_sequence`): open and check the drive
-(:mod:`.reader`), keep the frames in the manifest range that have every sensor, then per frame decode the
-PNG and the velodyne scan, project the scan at the source resolution
-(:func:`~selfodom_data.projection.project_to_resized_depth`, KITTI/monodepth2 pixel convention), resize the
-image (``cv2.INTER_AREA``) and the depth to the output size, and write 64-frame blocks through
-:class:`~selfodom_data.shards.ShardWriter`. Then the whole arrays: timestamps, K, poses, IMU resampled by
-time (:func:`~selfodom_data.imu_sync.resample_imu`), windows; then ``commit()`` renames the store into
-place and rewrites ``index.json``. See ``docs/kitti.md``.
+The dataset half of a build (the runner, :mod:`selfodom_data.build.runner`, owns the writer, its threads,
+the commit): plan the jobs (:func:`plan_jobs`) and open one sequence (:func:`open_sequence`): open and
+check the drive (:mod:`.reader`), keep the frames in the manifest range that have every sensor, compute
+the frame table (timestamps, K, poses, IMU resampled by time with
+:func:`~selfodom_data.imu_sync.resample_imu`, windows), then per frame: decode the PNG and the velodyne
+scan (the runner's reader thread), project the scan at the source resolution
+(:func:`~selfodom_data.projection.project_to_resized_depth`, KITTI/monodepth2 pixel convention) and resize
+the image (``cv2.INTER_AREA``) and the depth to the output size. See ``docs/kitti.md``.
 """
 
 from __future__ import annotations
 
+import math
 import time
-from collections import deque
 from collections.abc import Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from selfodom_data.build import Job, Reporter, SequenceResult, run_build
+from selfodom_data.build import Job, SequenceResult, run_build
+from selfodom_data.datasets.base import SequencePlan
 from selfodom_data.geometry import one_based_to_centre, scale_intrinsics
 from selfodom_data.imu_sync import resample_imu
 from selfodom_data.manifest import Manifest, load_manifest
 from selfodom_data.projection import project_to_resized_depth
-from selfodom_data.shards import ShardStore, ShardWriter, compute_window_starts
+from selfodom_data.shards import ShardStore, compute_window_starts
+from selfodom_data.shards.leakage import RawUse
 
+from . import facts
+from .facts import DATASET
 from .poses import odometry_to_cam2, oxts_to_camera_poses
 from .reader import (
     DriveNotFoundError,
@@ -43,9 +45,6 @@ from .reader import (
     read_velodyne,
 )
 
-DATASET = "kitti"
-READ_AHEAD = 4  # frames decoded ahead of the main thread
-WRITE_BEHIND = 8  # frames waiting for the writer thread at most
 #: Largest gap (s) between IMU samples inside an interval before it is marked invalid, per IMU source.
 MAX_GAP = {"oxts_extract_100hz": 0.05, "oxts_sync_10hz": 0.25}
 INTRINSICS_CONVENTION = (
@@ -57,12 +56,6 @@ DEPTH_CONVENTION = (
     "at source resolution, column floor(u+0.5)-1 (monodepth2), nearest wins; carried to the "
     "output by c' = floor((c+0.5) out/in), nearest wins"
 )
-#: The KITTI columns of the build summary (keys of ``SequenceResult.info``).
-SUMMARY_COLUMNS = [
-    ("imu_source", "IMU source"),
-    ("pose_source", "pose"),
-    ("lidar_points_median", "lidar px/frame"),
-]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -81,6 +74,12 @@ class SequenceJob(Job):
     imu_samples: int
     odometry_pose_file: str | None = None
     imu_max_gap: float | None = None
+
+    def planned_use(self) -> RawUse | None:
+        """The raw drive and the manifest range (``start``/``end``; None = from 0 / to the drive's end)."""
+        label = f"{self.dataset}/{self.sequence} (to be built at {self.store})"
+        end = math.inf if self.end is None else self.end
+        return RawUse(label, self.split, str(self.drive), self.start or 0, end, planned=True)
 
 
 # ------------------------------------------------------------------------------------------ planning
@@ -121,8 +120,8 @@ def plan_jobs(
         overwrite=overwrite,
         imu_max_gap=imu_max_gap,
     )
-    seqs = mf.kitti_sequences()
-    listed = mf.kitti_drives()
+    seqs = facts.sequences(mf)
+    listed = facts.drives(mf)
     pose_dir = Path(odometry_poses) if odometry_poses else None
     if pose_dir is not None and not pose_dir.is_dir():
         raise PoseFileError(f"{pose_dir}: odometry poses folder not found")
@@ -195,33 +194,22 @@ def plan_jobs(
 
 
 # -------------------------------------------------------------------------------------- one sequence
-class _Stages:
-    def __init__(self) -> None:
-        self.t: dict[str, float] = {
-            "read_decode": 0.0,
-            "projection": 0.0,
-            "resize": 0.0,
-            "write": 0.0,
-            "setup": 0.0,
-            "imu_pose": 0.0,
-        }
-
-    def add(self, name: str, t0: float) -> float:
-        now = time.perf_counter()
-        self.t[name] += now - t0
-        return now
-
-
-def build_sequence(job: SequenceJob, reporter: Reporter) -> SequenceResult:
-    """Build one sequence store; raises a ``KittiInputError`` subclass for bad input (nothing written)."""
+def open_sequence(job: SequenceJob) -> SequencePlan:
+    """Plan one sequence store; raises a ``KittiInputError`` subclass for bad input (nothing written)."""
     import cv2
 
-    res = SequenceResult(DATASET, job.sequence, job.split, warnings=list(job.notes))
-    st = _Stages()
+    st = {"projection": 0.0, "resize": 0.0, "setup": 0.0, "imu_pose": 0.0}
+
+    def lap(name: str, t0: float) -> float:
+        now = time.perf_counter()
+        st[name] += now - t0
+        return now
+
+    notes = list(job.notes)
     t0 = time.perf_counter()
     drive = open_drive(job.raw_root, job.drive)
     frames, warnings = drive.select_frames(job.start, job.end)
-    res.warnings += warnings
+    notes += warnings
     calib = drive.calib
     n = len(frames)
     W, H = job.width, job.height
@@ -229,11 +217,11 @@ def build_sequence(job: SequenceJob, reporter: Reporter) -> SequenceResult:
     # frame clock, IMU and poses first: cheap, and they fail fast on bad input before any pixel work
     ts = drive.timestamps[frames]
     imu_t_all, imu_all, imu_source, w = drive.imu_series()
-    res.warnings += w
+    notes += w
     max_gap = job.imu_max_gap if job.imu_max_gap is not None else MAX_GAP[imu_source]
     imu, imu_t, imu_valid = resample_imu(imu_t_all, imu_all, ts, job.imu_samples, max_gap)
     if n > 1 and not imu_valid.all():
-        res.warnings.append(
+        notes.append(
             f"{int((~imu_valid).sum())} of {n - 1} IMU intervals invalid "
             f"(outside the IMU span or a gap > {max_gap} s)"
         )
@@ -250,12 +238,12 @@ def build_sequence(job: SequenceJob, reporter: Reporter) -> SequenceResult:
     else:
         pose, pose_source = oxts_to_camera_poses(drive.oxts_rows(frames), T_cam_imu), "oxts"
     windows = compute_window_starts(frames, job.window, job.stride)
-    t0 = st.add("imu_pose", t0)
+    t0 = lap("imu_pose", t0)
 
     first = read_image(drive.image_files[int(frames[0])])
     Hs, Ws = first.shape[:2]
     if (Ws, Hs) != calib.image_size_02:
-        res.warnings.append(
+        notes.append(
             f"{drive.image_files[int(frames[0])]}: image is {Ws}x{Hs} but S_rect_02 says "
             f"{calib.image_size_02[0]}x{calib.image_size_02[1]}; using the image size"
         )
@@ -289,12 +277,10 @@ def build_sequence(job: SequenceJob, reporter: Reporter) -> SequenceResult:
         "imu_columns": ["ax", "ay", "az", "wx", "wy", "wz"],
         "timestamp_clock": "POSIX seconds (local time as UTC)",
     }
-    t0 = st.add("setup", t0)
-    reporter.start(n, desc=f"kitti {job.sequence}")
+    lap("setup", t0)
 
-    def read_frame(k: int) -> tuple[np.ndarray, np.ndarray, float]:
+    def read_frame(k: int) -> tuple[np.ndarray, np.ndarray]:
         """Decode image and scan of stored frame k (cv2/numpy release the GIL: runs in a reader thread)."""
-        t = time.perf_counter()
         f = int(frames[k])
         img = first if k == 0 else read_image(drive.image_files[f])
         if img.shape[:2] != (Hs, Ws):
@@ -302,76 +288,51 @@ def build_sequence(job: SequenceJob, reporter: Reporter) -> SequenceResult:
                 f"{drive.image_files[f]}: image is {img.shape[1]}x{img.shape[0]}, the "
                 f"drive's first frame is {Ws}x{Hs}"
             )
-        return img, read_velodyne(drive.velo_files[f]), time.perf_counter() - t
+        return img, read_velodyne(drive.velo_files[f])
 
-    def write_frame(k: int, img: np.ndarray, dep: np.ndarray) -> float:
-        t = time.perf_counter()
-        wr.write_frames(k, image=img[None], lidar_depth=dep[None])
-        return time.perf_counter() - t
-
-    # Three stages overlap: a reader thread decodes the next frames, the main thread projects and
-    # resizes, a writer thread compresses each finished frame at once (the shard writer streams: a
-    # shard file is written when its last frame is in), so the build ends one frame after the last
-    # decode. The bytes do not depend on timing or order: the same as a serial build.
-    # The executors sit inside the ShardWriter block: on an error they finish before it cleans up.
-    with (
-        ShardWriter(
-            job.out,
-            DATASET,
-            job.sequence,
-            n_frames=n,
-            height=H,
-            width=W,
-            channels=3,
-            imu_samples=job.imu_samples,
-            attrs=attrs,
-            overwrite=job.overwrite,
-        ) as wr,
-        ThreadPoolExecutor(1, thread_name_prefix="kitti-read") as reader,
-        ThreadPoolExecutor(1, thread_name_prefix="kitti-write") as writer,
-    ):
-        reads: dict[int, Future] = {}
-        writes: deque[Future] = deque()
-        for k in range(n):
-            for j in range(k, min(n, k + READ_AHEAD)):
-                if j not in reads:
-                    reads[j] = reader.submit(read_frame, j)
-            img, pts, dt = reads.pop(k).result()
-            st.t["read_decode"] += dt
-            t0 = time.perf_counter()
-            # == resize_sparse_depth(project_to_depth(pts, P_velo, Hs, Ws), W, H), one scatter
-            dep = project_to_resized_depth(pts, P_velo, Hs, Ws, H, W)
-            t0 = st.add("projection", t0)
-            small = cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA)
-            st.add("resize", t0)
-            while len(writes) >= WRITE_BEHIND:  # bounded memory: wait for the oldest frame's write
-                st.t["write"] += writes.popleft().result()
-            writes.append(writer.submit(write_frame, k, small, dep))
-            reporter.update(1)
-        while writes:
-            st.t["write"] += writes.popleft().result()
+    def make_frame(k: int, raw: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        img, pts = raw
         t0 = time.perf_counter()
-        wr.write_arrays(
-            timestamp=ts,
-            frame_index=frames,
-            intrinsics=K,
-            pose=pose,
-            imu=imu,
-            imu_timestamp=imu_t,
-            imu_valid=imu_valid,
-            T_cam_imu=T_cam_imu,
-            window_start=windows,
-        )
-        lidar_median = float(np.median(wr.lidar_returns)) if n else 0.0
-        wr.set_attrs(warnings=list(res.warnings), lidar_pixels_median=lidar_median)
-        final = wr.commit()
-        st.add("write", t0)
-    reporter.close(f"{n} frames")
-    res.frames, res.windows, res.path = n, int(len(windows)), str(final)
-    res.info = _info(imu_source, pose_source, lidar_median)
-    res.info["imu_valid_fraction"] = float(imu_valid.mean()) if len(imu_valid) else 1.0
-    res.stages = st.t
-    return res
+        # == resize_sparse_depth(project_to_depth(pts, P_velo, Hs, Ws), W, H), one scatter
+        dep = project_to_resized_depth(pts, P_velo, Hs, Ws, H, W)
+        t0 = lap("projection", t0)
+        small = cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA)
+        lap("resize", t0)
+        return small, dep
+
+    info = _info(imu_source, pose_source, 0.0)
+    info["imu_valid_fraction"] = float(imu_valid.mean()) if len(imu_valid) else 1.0
+
+    def finish(lidar_returns: np.ndarray) -> dict[str, Any]:
+        lidar_median = float(np.median(lidar_returns)) if n else 0.0
+        info["lidar_points_median"] = lidar_median
+        return {"warnings": list(notes), "lidar_pixels_median": lidar_median}
+
+    return SequencePlan(
+        n_frames=n,
+        height=H,
+        width=W,
+        channels=3,
+        imu_samples=job.imu_samples,
+        attrs=attrs,
+        table={
+            "timestamp": ts,
+            "frame_index": frames,
+            "intrinsics": K,
+            "pose": pose,
+            "imu": imu,
+            "imu_timestamp": imu_t,
+            "imu_valid": imu_valid,
+            "T_cam_imu": T_cam_imu,
+            "window_start": windows,
+        },
+        read_frame=read_frame,
+        make_frame=make_frame,
+        finish=finish,
+        info=info,
+        warnings=notes,
+        stages=st,
+    )
 
 
 def describe_store(job: SequenceJob, store: ShardStore) -> SequenceResult:
@@ -456,8 +417,6 @@ def build_kitti(
     )
     return run_build(
         jobs,
-        build_sequence,
-        describe_store,
         out,
         workers=workers,
         overwrite=overwrite,
@@ -465,8 +424,6 @@ def build_kitti(
         label_kwargs=label_kwargs,
         progress=progress,
         summary=summary,
-        title="KITTI build",
-        columns=SUMMARY_COLUMNS,
         leakage_reference=mf.split_ranges(),
         allow_leakage=allow_leakage,
     )

@@ -1,7 +1,8 @@
-"""MVSEC HDF5 -> shard stores (``dataset = "mvsec"``, grey C = 1), one per sequence.
+"""MVSEC HDF5 -> shard stores (grey C = 1), one per sequence.
 
-The dataset half of a build (the runner, :mod:`selfodom_data.build.runner`, owns the rest). Per sequence
-(details and every choice in ``docs/mvsec.md``):
+The dataset half of a build (the runner, :mod:`selfodom_data.build.runner`, owns the writer, the
+read-ahead and write-behind threads, the commit): plan the jobs (:func:`plan_jobs`) and open one sequence
+(:func:`open_sequence`). Per sequence (details and every choice in ``docs/mvsec.md``):
 
 - camera (:mod:`.cameras`): the left DAVIS (``davis``, equidistant) or the left VI-Sensor (``visensor``,
   radtan), undistorted + rectified with its camchain R and P straight onto the output grid;
@@ -27,6 +28,7 @@ Atomic (``ShardWriter``), resumable (complete stores are skipped unless ``overwr
 from __future__ import annotations
 
 import logging
+import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -35,18 +37,15 @@ from typing import Any
 
 import numpy as np
 
-from selfodom_data.build import Job, Reporter, SequenceResult, run_build
+from selfodom_data.build import Job, SequenceResult, run_build
+from selfodom_data.datasets.base import SequencePlan
 from selfodom_data.geometry import change_body_frame, inside_span, interpolate_poses, inverse, rebase
 from selfodom_data.imu_sync import resample_imu
 from selfodom_data.manifest import Manifest, load_manifest
-from selfodom_data.shards import (
-    FRAMES_PER_SHARD,
-    ShardStore,
-    ShardWriter,
-    compute_window_starts,
-    compute_window_starts_by_time,
-)
+from selfodom_data.shards import ShardStore, compute_window_starts, compute_window_starts_by_time
+from selfodom_data.shards.leakage import RawUse
 
+from . import facts
 from .calibration import find_calibration, load_calibration
 from .cameras import CAMERAS, DEFAULT_IMU, DEFAULT_LIDAR, T_cam_imu, camera_setup
 from .clocks import (
@@ -59,14 +58,16 @@ from .clocks import (
     window_max_gap,
 )
 from .depth import SCAN_MIN_RANGE_M, depth_rect_to_output, reproject_depth, scan_depth
+from .facts import DATASET, SUMMARY_COLUMNS
 from .reader import MvsecError, MvsecSequence, find_sequences, scene_of
 from .rectification import rectify_image
 
 __all__ = [
     "SCAN_MIN_RANGE_M",
+    "SUMMARY_COLUMNS",
     "FewWindowsWarning",
     "build_mvsec",
-    "build_sequence",
+    "open_sequence",
     "depth_rect_to_output",
     "frame_range",
     "nearest_within",
@@ -76,7 +77,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-DATASET = "mvsec"
 DEPTH = "davis/left/depth_image_rect"
 IMAGE = "davis/left/image_raw"
 SCANS = "velodyne/scans"
@@ -91,19 +91,6 @@ CLOCK_DEFAULTS = {
     "window_gap_periods": 1.5,
     "min_window_fraction": 0.1,
 }
-#: The MVSEC columns of the build summary (keys of ``SequenceResult.info``).
-#: ``candidates`` ("cands"): depth ticks in range (depth clock) or images in the GT span (image clock); every
-#: candidate is a frame or one of the drops.
-SUMMARY_COLUMNS = [
-    ("camera", "camera"),
-    ("clock", "clock"),
-    ("frame_rate_hz", "Hz"),
-    ("candidates", "cands"),
-    ("dropped_no_image", "no image"),
-    ("dropped_no_depth", "no depth"),
-    ("dropped_no_pose", "no pose"),
-    ("imu_invalid", "IMU bad"),
-]
 
 
 class FewWindowsWarning(UserWarning):
@@ -128,7 +115,22 @@ class MvsecJob(Job):
     window: int = 5
     stride: int = 1
     imu_samples: int = 11
-    config: dict[str, Any] = field(default_factory=dict)  # the manifest's mvsec section
+    config: dict[str, Any] = field(default_factory=dict)  # the manifest's section of this dataset
+
+    def planned_use(self) -> RawUse | None:
+        """The recording ``<dataset>/<sequence>`` and its GT-frame range (the manifest's, all, or the
+        explicit tuple)."""
+        label = f"{self.dataset}/{self.sequence} (to be built at {self.store})"
+        frames = self.frames
+        if isinstance(frames, tuple | list):
+            start, end = int(frames[0]), int(frames[1])
+        elif frames == "manifest":
+            entry = (self.config or {}).get("sequences", {}).get(self.sequence, {})
+            start, end = int(entry.get("start", 0)), entry.get("end")
+        else:
+            start, end = 0, None
+        src = f"{self.dataset}/{self.sequence}"
+        return RawUse(label, self.split, src, start, math.inf if end is None else end, planned=True)
 
 
 def _info(
@@ -281,10 +283,10 @@ def plan_image_clock(
     )
 
 
-def build_sequence(job: MvsecJob, reporter: Reporter) -> SequenceResult:
-    """Build the store ``out/mvsec/<sequence>.zarr``; raises ``MvsecError`` on bad input (nothing written)."""
-    rep = reporter
-    root, out, sequence, width, height = job.root, job.out, job.sequence, job.width, job.height
+def open_sequence(job: MvsecJob) -> SequencePlan:
+    """Plan the store ``out/<dataset>/<sequence>.zarr``; raises ``MvsecError`` on bad input (nothing
+    written; the files are closed again)."""
+    root, sequence, width, height = job.root, job.sequence, job.width, job.height
     pose_source, imu, lidar, frames = job.pose_source, job.imu, job.lidar, job.frames
     cfg = job.config
     ck = clock_config(cfg)
@@ -300,7 +302,8 @@ def build_sequence(job: MvsecJob, reporter: Reporter) -> SequenceResult:
         K_depth, T_rect0_c0 = cam0.P_rect[:, :3], cam0.R_rect4  # the frame depth_image_rect is in
     same_camera = cam.name == "davis"  # the stored camera is the camera of depth_image_rect
 
-    with MvsecSequence.open(root, sequence) as seq:
+    seq = MvsecSequence.open(root, sequence)
+    try:
         synthetic = bool(seq.attrs("data").get(SYNTH_ATTR, False))
         entry = cfg["sequences"].get(sequence, {})
         t_depth_all = seq.timestamps(DEPTH)
@@ -323,7 +326,7 @@ def build_sequence(job: MvsecJob, reporter: Reporter) -> SequenceResult:
         choice = choose_clock(
             job.clock, image_rate, depth_rate, threshold=ck["auto_image_below"], has_depth_images=same_camera
         )
-        log.info("mvsec %s: clock %s (%s)", sequence, choice.clock, choice.reason)
+        log.info("%s %s: clock %s (%s)", DATASET, sequence, choice.clock, choice.reason)
         pose_ds = f"davis/left/{pose_source}"
         if choice.clock == "depth":
             plan = plan_depth_clock(idx, t_gt, t_img, t_pose, half_period, t_scans)
@@ -437,91 +440,84 @@ def build_sequence(job: MvsecJob, reporter: Reporter) -> SequenceResult:
             "depth_time_offset_max_s": float(offs.max()) if len(offs) else None,
             "depth_motion": motion_text,
         }
-        rep.start(total=N, desc=f"mvsec {sequence}")
-        any_depth = False
-        with ShardWriter(
-            out,
-            DATASET,
-            sequence,
-            n_frames=N,
-            height=height,
-            width=width,
-            channels=1,
-            imu_samples=m,
-            attrs=attrs,
-            overwrite=job.overwrite,
-        ) as w:
-            for b0 in range(0, N, FRAMES_PER_SHARD):
-                b1 = min(b0 + FRAMES_PER_SHARD, N)
-                uj, inv = np.unique(img_j[b0:b1], return_inverse=True)
-                raw = seq.read(cam.image, uj)
-                imgs = np.stack([rectify_image(raw[k], cam.map_x, cam.map_y) for k in inv])[..., None]
-                depth = np.zeros((b1 - b0, height, width), dtype=np.float32)
-                if lidar == "depth_rect":
-                    ud, dinv = np.unique(plan.depth_j[b0:b1], return_inverse=True)
-                    dep = seq.read(DEPTH, ud)
-                    for k in range(b0, b1):
-                        depth[k - b0] = reproject_depth(
-                            dep[dinv[k - b0]], K_depth, T_dst_src(k), cam.K_out, (height, width)
-                        )
-                else:
-                    for k in range(b0, b1):
-                        if plan.depth_j[k] >= 0:
-                            depth[k - b0] = scan_depth(
-                                seq.scan_points(int(plan.depth_j[k])), T_dst_src(k), cam.K_out, width, height
-                            )
-                any_depth = any_depth or bool((depth > 0).any())
-                w.write_frames(b0, image=imgs, lidar_depth=depth)
-                rep.update(b1 - b0)
-            if not any_depth:
-                src = f"{seq.gt_path}: {DEPTH}" if lidar == "depth_rect" else f"{seq.data_path}: {SCANS}"
-                raise MvsecError(
-                    f"{src}: no valid depth (finite, > 0) in any of the {N} frames "
-                    f"{int(fidx[0])}..{int(fidx[-1])}"
-                )
-            if plan.clock == "depth":
-                window = compute_window_starts(fidx, n_win, stride)
-                gaps = int((np.diff(fidx) != 1).sum())
-            else:
-                gap = plan.window_max_gap_s or float("inf")
-                window = compute_window_starts_by_time(t_f, n_win, stride, max_gap=gap)
-                gaps = int((np.diff(t_f) > gap).sum())
-            w.write_arrays(
-                timestamp=t_f,
-                frame_index=fidx,
-                intrinsics=cam.K_out,
-                pose=pose,
-                imu=imu_arr,
-                imu_timestamp=imu_ts,
-                imu_valid=imu_ok,
-                T_cam_imu=T_ci,
-                window_start=window,
+        if plan.clock == "depth":
+            window = compute_window_starts(fidx, n_win, stride)
+            gaps = int((np.diff(fidx) != 1).sum())
+        else:
+            gap = plan.window_max_gap_s or float("inf")
+            window = compute_window_starts_by_time(t_f, n_win, stride, max_gap=gap)
+            gaps = int((np.diff(t_f) > gap).sum())
+    except BaseException:
+        seq.close()
+        raise
+
+    def read_frame(k: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """The raw image of frame k and its depth sample (a depth image or scan points; None: none)."""
+        raw = seq.read(cam.image, np.array([img_j[k]]))[0]
+        j = int(plan.depth_j[k])
+        if lidar == "depth_rect":
+            return raw, seq.read(DEPTH, np.array([j]))[0]
+        return raw, seq.scan_points(j) if j >= 0 else None
+
+    def make_frame(k: int, raw: tuple[np.ndarray, np.ndarray | None]) -> tuple[np.ndarray, np.ndarray]:
+        img, src = raw
+        image = rectify_image(img, cam.map_x, cam.map_y)[..., None]
+        if src is None:
+            return image, np.zeros((height, width), dtype=np.float32)
+        if lidar == "depth_rect":
+            return image, reproject_depth(src, K_depth, T_dst_src(k), cam.K_out, (height, width))
+        return image, scan_depth(src, T_dst_src(k), cam.K_out, width, height)
+
+    def finish(lidar_returns: np.ndarray) -> dict[str, Any]:
+        if not lidar_returns.any():
+            src = f"{seq.gt_path}: {DEPTH}" if lidar == "depth_rect" else f"{seq.data_path}: {SCANS}"
+            raise MvsecError(
+                f"{src}: no valid depth (finite, > 0) in any of the {N} frames "
+                f"{int(fidx[0])}..{int(fidx[-1])}"
             )
-            if lidar == "scans":
-                w.set_attrs(scan_layout=seq.scan_layout or "xyzi", scans_missing=int((~has_depth).sum()))
-            final = w.commit()
-        rep.close(f"{N} frames")
-    cause = few_windows_cause(
-        frames=N,
-        windows=int(len(window)),
-        window_length=n_win,
-        clock=plan.clock,
-        candidates=plan.candidates,
-        dropped=plan.dropped,
-        gaps=gaps,
-        image_rate_hz=image_rate,
-        depth_rate_hz=depth_rate,
-        min_fraction=ck["min_window_fraction"],
-    )
-    if cause:
-        warnings.warn(f"{final}: {cause}", FewWindowsWarning, stacklevel=2)
-    return SequenceResult(
-        DATASET,
-        sequence,
-        job.split,
-        frames=N,
-        windows=int(len(window)),
-        path=str(final),
+        if lidar == "scans":
+            return {"scan_layout": seq.scan_layout or "xyzi", "scans_missing": int((~has_depth).sum())}
+        return {}
+
+    def after_commit(final: Path) -> None:
+        cause = few_windows_cause(
+            frames=N,
+            windows=int(len(window)),
+            window_length=n_win,
+            clock=plan.clock,
+            candidates=plan.candidates,
+            dropped=plan.dropped,
+            gaps=gaps,
+            image_rate_hz=image_rate,
+            depth_rate_hz=depth_rate,
+            min_fraction=ck["min_window_fraction"],
+        )
+        if cause:
+            warnings.warn(f"{final}: {cause}", FewWindowsWarning, stacklevel=2)
+
+    return SequencePlan(
+        n_frames=N,
+        height=height,
+        width=width,
+        channels=1,
+        imu_samples=m,
+        attrs=attrs,
+        table={
+            "timestamp": t_f,
+            "frame_index": fidx,
+            "intrinsics": cam.K_out,
+            "pose": pose,
+            "imu": imu_arr,
+            "imu_timestamp": imu_ts,
+            "imu_valid": imu_ok,
+            "T_cam_imu": T_ci,
+            "window_start": window,
+        },
+        read_frame=read_frame,
+        make_frame=make_frame,
+        finish=finish,
+        after_commit=after_commit,
+        close=seq.close,
         info=_info(
             camera=cam.name,
             clock=plan.clock,
@@ -533,6 +529,7 @@ def build_sequence(job: MvsecJob, reporter: Reporter) -> SequenceResult:
             no_pose=plan.dropped["no_pose"],
             imu_invalid=int((~imu_ok).sum()),
         ),
+        desc=f"{DATASET} {sequence}",
     )
 
 
@@ -579,7 +576,7 @@ def select_sequences(root: str | Path, sequences: Sequence[str] | None, manifest
                 f"(need <seq>_data.hdf5 and <seq>_gt.hdf5; present: {present or 'none'})"
             )
         return list(dict.fromkeys(sequences))
-    known = [s for s in manifest.mvsec_sequences() if s in present]
+    known = [s for s in facts.sequences(manifest) if s in present]
     if not known:
         raise MvsecError(
             f"{root}: no manifest MVSEC sequence found (expected e.g. outdoor_day1_data.hdf5 "
@@ -647,7 +644,7 @@ def plan_jobs(
             window=d["window_length"],
             stride=d["window_stride"],
             imu_samples=d["imu_samples_per_interval"],
-            config=mf.mvsec(),
+            config=mf.section(DATASET),
         )
         for s in select_sequences(root, sequences, mf)
     ]
@@ -708,8 +705,6 @@ def build_mvsec(
     )
     return run_build(
         jobs,
-        build_sequence,
-        describe_store,
         out,
         workers=workers,
         overwrite=overwrite,
@@ -717,8 +712,6 @@ def build_mvsec(
         label_kwargs=label_kwargs,
         progress=progress,
         summary=summary,
-        title="MVSEC build",
-        columns=SUMMARY_COLUMNS,
         leakage_reference=mf.split_ranges(),
         allow_leakage=allow_leakage,
     )

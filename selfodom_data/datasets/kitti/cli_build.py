@@ -1,4 +1,4 @@
-"""``selfodom-data build kitti RAW_ROOT --out SHARDS``: thin wrapper over ``datasets.kitti.build``."""
+"""``selfodom-data build kitti RAW_ROOT --out SHARDS``: thin wrapper over :mod:`.build`."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``selfodom-data build mvsec ROOT --out SHARDS``: thin wrapper over ``datasets.mvsec.build``."""
+"""``selfodom-data build mvsec ROOT --out SHARDS``: thin wrapper over :mod:`.build`."""
 
 from __future__ import annotations
 

@@ -1,0 +1,41 @@
+# SelfOdom on any dataset, visual only (no IMU branch): the generic config `selfodom-train SHARDS` picks
+# for shards without valid IMU intervals and without a bundled config of their own. Keys:
+# selfodom_model/training/config.py.  selfodom-train SHARDS --config vo --out runs/vo  [key=value ...]
+dataset: auto
+split: train
+window: 5                 # n frames per window
+# height/width: unset = shard resolution
+batch_size: 4
+epoch_size: 1000          # random training windows per epoch
+workers: 4
+use_imu: false
+imu_frame: camera         # IMU rotated into the camera frame with T_cam_imu
+attention: true
+lstm: true
+bidirectional: true       # 2 x 1024 = the paper's 2048-d pose-LSTM output
+pose_hidden: 1024
+stage: all                # coarse (PoseNet on metric pseudo depth) then fine
+epochs_depth_pretrain: 100
+epochs_coarse: 50         # the paper's schedule: 200 epochs of 1000 windows in all, about 50 coarse
+epochs_fine: 150          # ... and the rest fine (pose about 50, depth about 90 of them in the paper)
+lr_depth_pretrain: 1.0e-4
+lr_coarse: 1.0e-4
+lr_fine: 1.0e-6           # PoseNet in fine (paper 1e-5: drifts off coarse's metric scale, measured)
+lr_fine_depth: 1.0e-4     # DepthNet in fine (paper: = lr_fine)
+fine_pose_warmup: 64      # fine steps with the PoseNet frozen first (paper: 0)
+coarse_t_init: search     # coarse t_z bias = the speed the labels imply (paper: 0)
+fine_depth_init: labels   # the fresh fine DepthNet starts at the data's median depth (paper: as built)
+fine_max_depth: auto      # 2 f t: points beyond move < 0.5 px (paper: max_depth)
+# paper_recipe: true      # the paper's values of the six keys above, in one switch
+# fine_depth_source: pseudo  # the paper's Ours1: fine keeps the pseudo labels, PoseNet only
+betas: [0.9, 0.999]
+lambda_pho: 1.0           # lambda3
+lambda_gc: 0.5            # lambda4
+lambda_refine: 1.0        # lambda5
+lambda_smooth: 0.1        # lambda6
+augment: true
+val_fraction: 0.05        # last 5 % of every train sequence held out: diagnostics, best.pt (paper: 0)
+seed: 0
+device: auto
+bf16: true                # networks under bf16 autocast on CUDA; the pose LSTM and head stay float32
+imagenet_weights: auto    # torchvision resnet18 ImageNet weights for both encoders (the paper)
