@@ -75,3 +75,35 @@ mvsec:
   splits:
     train: [outdoor_day1, outdoor_day2, outdoor_night1, outdoor_night2]
     test: [outdoor_night3]
+
+euroc:
+  # EuRoC MAV (ETH ASL, 2016): 11 sequences in the ASL folder layout (<seq>/mav0/cam0, cam1, imu0,
+  # state_groundtruth_estimate0), VI-Sensor stereo 752x480 grey at 20 Hz, IMU ADIS16448 at 200 Hz, ground truth
+  # (Vicon / Leica + IMU, state_groundtruth_estimate0) at 200 Hz. Stored at half size by default (376x240).
+  output_size: {width: 376, height: 240}
+  camera_rate_hz: 20
+  imu_rate_hz: 200
+  imu_max_gap_periods: 5          # an IMU interval with a gap above 5 periods (25 ms) is invalid
+  window_gap_periods: 1.5         # a window spans no image step above 1.5 x the median image period
+  # Split (our choice, docs/euroc.md): test = the hardest sequence of each of the three environments (fast
+  # motion, motion blur, the farthest from the training motion); train = the other eight.
+  sequences:
+    MH_01_easy: {environment: machine_hall, split: train}
+    MH_02_easy: {environment: machine_hall, split: train}
+    MH_03_medium: {environment: machine_hall, split: train}
+    MH_04_difficult: {environment: machine_hall, split: train}
+    MH_05_difficult: {environment: machine_hall, split: test}
+    V1_01_easy: {environment: vicon_room_1, split: train}
+    V1_02_medium: {environment: vicon_room_1, split: train}
+    V1_03_difficult: {environment: vicon_room_1, split: test}
+    V2_01_easy: {environment: vicon_room_2, split: train}
+    V2_02_medium: {environment: vicon_room_2, split: train}
+    V2_03_difficult: {environment: vicon_room_2, split: test}
+
+rosbag:
+  # Your own recordings (ROS1 .bag, ROS2 .db3 / .mcap): the facts of a rig live in its rig file
+  # (docs/own_data.md); these are the defaults a rig file may override.
+  output_size: {width: 376, height: 240}
+  depth_tolerance_s: 0.06         # a frame takes the nearest LIDAR scan within 60 ms (else no depth)
+  window_gap_periods: 1.5         # a window spans no image step above 1.5 x the median image period
+  imu_max_gap_s: 0.025            # an IMU interval with a gap above 25 ms is invalid

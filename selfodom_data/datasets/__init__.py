@@ -20,7 +20,7 @@ REGISTRY: dict[str, str] = {
     "kitti": "selfodom_data.datasets.kitti",
     "mvsec": "selfodom_data.datasets.mvsec",
     # "rosbag": "selfodom_data.datasets.rosbag",
-    # "euroc": "selfodom_data.datasets.euroc",
+    "euroc": "selfodom_data.datasets.euroc",
 }
 
 

@@ -22,8 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from selfodom_data.geometry import scale_intrinsics
+from selfodom_data.kalibr import CameraCalib
 
-from .calibration import CameraCalib, MvsecCalibration
+from .calibration import MvsecCalibration
 from .reader import DAVIS_HEIGHT, DAVIS_WIDTH, VISENSOR_HEIGHT, VISENSOR_WIDTH, MvsecError
 from .rectification import hood_rows_rectified, rectify_maps, undistort_rectify_maps
 

@@ -1,13 +1,19 @@
 """Undistortion + rectification onto the output grid (DAVIS: equidistant / fisheye; VI-Sensor: radtan, the
-model the camchain yaml names), and the car-hood rows."""
+model the camchain yaml names: :mod:`selfodom_data.undistort`), and the car-hood rows."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from selfodom_data.geometry import scale_intrinsics
+from selfodom_data.kalibr import CameraCalib
+from selfodom_data.undistort import (  # noqa: F401 - re-exported: the MVSEC builder's names
+    DISTORTION_MODELS,
+    rectify_image,
+    rectify_valid_mask,
+    undistort_rectify_maps,
+)
 
-from .calibration import CameraCalib
 from .reader import MvsecError
 
 
@@ -42,54 +48,6 @@ def rectify_maps(cam: CameraCalib, width: int, height: int) -> tuple[np.ndarray,
         cam.K, cam.D, cam.R_rect, K_out, (int(width), int(height)), cv2.CV_32FC1
     )
     return mx, my, K_out
-
-
-DISTORTION_MODELS = ("equidistant", "radtan")
-
-
-def undistort_rectify_maps(
-    cam: CameraCalib, R: np.ndarray, K_out: np.ndarray, width: int, height: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """``(map_x, map_y)`` (height,width) float32: for every output pixel (camera ``x_out = R x_raw``,
-    intrinsics ``K_out``, pixel-centre convention) its raw-image position, through the distortion model
-    the yaml names: ``equidistant`` (``cv2.fisheye``, k1..k4) or ``radtan`` (``cv2``, k1 k2 p1 p2 [k3])."""
-    import cv2
-
-    model = cam.require("distortion_model")
-    if model not in DISTORTION_MODELS:
-        raise MvsecError(
-            f"{cam.source}: {cam.name}.distortion_model is {model!r}; "
-            f"supported: {', '.join(DISTORTION_MODELS)}"
-        )
-    D = np.asarray(cam.D, dtype=np.float64)
-    size = (int(width), int(height))
-    if model == "equidistant":
-        if len(D) != 4:
-            raise MvsecError(f"{cam.source}: {cam.name}.distortion_coeffs has {len(D)} values, need 4")
-        return cv2.fisheye.initUndistortRectifyMap(cam.K, D, R, K_out, size, cv2.CV_32FC1)
-    if len(D) not in (4, 5):
-        raise MvsecError(f"{cam.source}: {cam.name}.distortion_coeffs has {len(D)} values, need 4 or 5")
-    return cv2.initUndistortRectifyMap(cam.K, D, R, K_out, size, cv2.CV_32FC1)
-
-
-def rectify_image(image: np.ndarray, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
-    """Remap a raw (H0,W0) uint8 image to the rectified grid (bilinear; 0 outside the raw image)."""
-    import cv2
-
-    return cv2.remap(
-        np.ascontiguousarray(image),
-        map_x,
-        map_y,
-        interpolation=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT,
-        borderValue=0,
-    )
-
-
-def rectify_valid_mask(map_x: np.ndarray, map_y: np.ndarray, raw_size: tuple[int, int]) -> np.ndarray:
-    """Output pixels whose bilinear footprint lies fully inside the raw image (``raw_size`` = (W0, H0))."""
-    w0, h0 = raw_size
-    return (map_x >= 0) & (map_y >= 0) & (map_x <= w0 - 1) & (map_y <= h0 - 1)
 
 
 def raw_to_rectified_points(cam: CameraCalib, pts: np.ndarray, width: int, height: int) -> np.ndarray:
