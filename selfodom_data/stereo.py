@@ -2,14 +2,17 @@
 
 The pair is rectified onto one pinhole grid (``cv2.stereoRectify``, ``cv2.fisheye.stereoRectify`` for
 equidistant cameras; zero disparity at infinity), matched with OpenCV's semi-global block matching
-(``StereoSGBM``, sub-pixel disparities in 1/16 px) and kept only where it is confident ("sparse where
-confident"): the left-right check passes (the right image's own disparity agrees within
-``lr_max_diff`` px), the disparity is at least ``min_disparity`` px (farther points are dropped: their
-relative error grows as 1/disparity) and both images see the point. Depth ``z = f B / d`` (metres, camera
+(``StereoSGBM`` in its full 8-path mode ``HH``, 5x5 blocks, sub-pixel disparities in 1/16 px) and kept
+only where it is confident ("sparse where confident"): the left-right check passes (the right image's own
+disparity agrees within ``lr_max_diff`` px), the disparity is at least ``min_disparity`` = 4 px (farther
+points are dropped: their relative error grows as 1/disparity) and both images see the point. Measured on
+the synthetic EuRoC rig (752x480 and 376x240, ``docs/euroc.md``): median |rel err| about 1 % on the kept
+pixels, eps within 1.2 % of eps from the true depth on every frame; the 3-way mode with a 2 px floor gave
+2-3 % and up to 7 % on eps. Depth ``z = f B / d`` (metres, camera
 z of the rectified left camera; 0 = none). Pixel-centre convention throughout.
 
-Cost: one SGBM pass per image and one for the left-right check (about 0.1-0.3 s per 752x480 pair on one
-core); see ``docs/own_data.md`` for what this buys against a LIDAR or a metric depth model.
+Cost: two SGBM passes per pair (the left-right check) in the 8-path mode: about 1 s per 752x480 pair on
+one core; see ``docs/own_data.md`` for what this buys against a LIDAR or a metric depth model.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ SGBM_DEFAULTS = {
     "uniqueness_ratio": 10,
     "speckle_window": 100,
     "speckle_range": 2,
-    "min_disparity": 2.0,
+    "min_disparity": 4.0,
     "lr_max_diff": 1.0,
 }
 
@@ -126,7 +129,7 @@ def _sgbm(n_disp: int, block_size: int, uniqueness: int, speckle_window: int, sp
         uniquenessRatio=uniqueness,
         speckleWindowSize=speckle_window,
         speckleRange=speckle_range,
-        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+        mode=cv2.STEREO_SGBM_MODE_HH,  # all 8 paths: the 3-way and 5-path modes bias slanted walls
     )
 
 

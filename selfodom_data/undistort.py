@@ -56,9 +56,10 @@ def undistort_points(cam: CameraCalib, pts: np.ndarray, R: np.ndarray, K_out: np
 
     model, D = distortion_model(cam), distortion_coeffs(cam)
     p = np.asarray(pts, dtype=np.float64).reshape(-1, 1, 2)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)  # converged to the image corners
     if model == "equidistant":
-        return cv2.fisheye.undistortPoints(p, cam.K, D, R=R, P=K_out).reshape(-1, 2)
-    return cv2.undistortPoints(p, cam.K, D, R=R, P=K_out).reshape(-1, 2)
+        return cv2.fisheye.undistortPoints(p, cam.K, D, R=R, P=K_out, criteria=crit).reshape(-1, 2)
+    return cv2.undistortPoints(p, cam.K, D, R=R, P=K_out, criteria=crit).reshape(-1, 2)
 
 
 def rectify_image(image: np.ndarray, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:

@@ -8,6 +8,7 @@ import shutil
 
 import numpy as np
 import pytest
+from image_checks import best_shift
 from typer.testing import CliRunner
 
 from selfodom_data.geometry import inverse, rebase
@@ -76,25 +77,6 @@ def test_pose_matches_truth(euroc):
     assert np.linalg.norm(expect[-1, :3, 3]) > 1.0
 
 
-def best_shift(
-    img: np.ndarray, ref: np.ndarray, reach: int = 2, margin: int = 20
-) -> tuple[tuple[int, int], float]:
-    """The (dy, dx) in [-reach, reach]^2 that best aligns ``img`` with ``ref`` (both blurred), and the
-    correlation there."""
-    import cv2
-
-    a = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 1.0)
-    b = cv2.GaussianBlur(ref.astype(np.float32), (0, 0), 1.0)
-    inner = b[margin:-margin, margin:-margin]
-    scores = {}
-    for dy in range(-reach, reach + 1):
-        for dx in range(-reach, reach + 1):
-            win = a[margin + dy : a.shape[0] - margin + dy, margin + dx : a.shape[1] - margin + dx]
-            scores[(dy, dx)] = float(np.corrcoef(win.ravel(), inner.ravel())[0, 1])
-    best = max(scores, key=lambda k: scores[k])
-    return best, scores[best]
-
-
 def test_image_is_the_declared_camera(euroc):
     _, _, _, s, truth, world, _ = euroc
     for k in (0, N - 1):
@@ -122,10 +104,9 @@ def test_stereo_depth_accuracy_and_eps(euroc):
     rel = np.abs(np.concatenate(rels))
     assert np.median(rel) <= 0.03, np.median(rel)
     for name, (e_stereo, e_true) in eps.items():
-        # eps = median(reference) / median(model) per frame: the sequence's (the median over its frames)
-        # within 2 %, every frame within 3.5 % (at 376x240 the median-depth pixels have 3-6 px disparity)
+        # eps = median(reference) / median(model), per frame: every frame within 2 %
         ratio = np.asarray(e_stereo) / np.asarray(e_true)
-        assert abs(np.median(ratio) - 1.0) < 0.02 and np.all(np.abs(ratio - 1.0) < 0.035), (name, ratio)
+        assert np.all(np.abs(ratio - 1.0) < 0.02), (name, ratio)
 
 
 def test_depth_none_builds_an_undistorted_store(euroc, tmp_path):

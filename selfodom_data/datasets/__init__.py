@@ -19,7 +19,7 @@ if TYPE_CHECKING:
 REGISTRY: dict[str, str] = {
     "kitti": "selfodom_data.datasets.kitti",
     "mvsec": "selfodom_data.datasets.mvsec",
-    # "rosbag": "selfodom_data.datasets.rosbag",
+    "rosbag": "selfodom_data.datasets.rosbag",
     "euroc": "selfodom_data.datasets.euroc",
 }
 

@@ -9,7 +9,7 @@ The dataset half of a build (the runner owns the writer, its threads and the com
   intrinsics), straight onto the output grid; pose, ``T_cam_imu``, intrinsics and depth all refer to
   that stored camera;
 - ``lidar_depth``: the metric reference. ``stereo``: OpenCV SGBM on the rectified pair at the full
-  752x480, kept where confident (left-right check, disparity >= 2 px), carried to the output grid as
+  752x480, kept where confident (left-right check, disparity >= 4 px), carried to the output grid as
   sparse depth; ``none``: empty (label with a metric depth model and ``--eps-mode none``);
 - ``imu``: ``imu0`` (200 Hz) resampled to ``m`` samples per frame interval; ``T_cam_imu`` from the
   ``sensor.yaml`` ``T_BS`` of cam0 and imu0;
@@ -45,8 +45,8 @@ from .reader import CAMERAS, GT, IMU, MAV, SYNTH_MARKER, EurocError, EurocSequen
 
 DEPTHS = ("stereo", "none")
 STEREO_TEXT = (
-    "stereo: OpenCV SGBM (3-way, 5 px blocks) on the rectified cam0/cam1 pair at full resolution, kept where "
-    "the left-right check agrees within 1 px and the disparity is >= 2 px; z = f B / d"
+    "stereo: OpenCV SGBM (8-path HH, 5 px blocks) on the rectified cam0/cam1 pair at full resolution, kept "
+    "where the left-right check agrees within 1 px and the disparity is >= 4 px; z = f B / d"
 )
 
 
