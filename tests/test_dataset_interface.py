@@ -23,7 +23,8 @@ from selfodom_data.datasets.base import Dataset
 
 REPO = Path(__file__).resolve().parent.parent
 NAMES = tuple(REGISTRY)
-WORD = re.compile(r"(?<![A-Za-z0-9_])(" + "|".join(NAMES) + r")(?![A-Za-z0-9_])")
+# a name as a word, any case, "_" a word boundary too: "kitti", "KITTI_X", "read_kitti_file" (not "kittiwake")
+WORD = re.compile(r"(?i)(?<![A-Za-z0-9])(" + "|".join(NAMES) + r")(?![A-Za-z0-9])")
 # KITTI's and MVSEC's synthetic raw writers stay in selfodom_data/synth/ (the synthetic-world work of the
 # benchmark drives edits them in parallel); they move into their dataset's sub-package after that lands.
 ALLOWED = {

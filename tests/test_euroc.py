@@ -5,6 +5,7 @@ from it within 2 % of eps from the true depth), ``--depth none``, and bad inputs
 from __future__ import annotations
 
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -155,3 +156,19 @@ def test_bad_input_is_one_line_and_leaves_no_store(euroc, tmp_path, case):
     err = [ln for ln in r.output.splitlines() if ln.startswith("error:")]
     assert len(err) == 1 and want in err[0], r.output
     assert not list((tmp_path / "out").rglob("zarr.json"))
+
+
+def test_label_report_names_the_metric_reference(euroc):
+    from rich.console import Console
+
+    from selfodom_data.labels.report import report_shards, report_tables
+
+    _, out, *_ = euroc
+    model = Path(__file__).parent / "data" / "identity_depth.ts"
+    rep = report_shards(out, depth_model=model, min_points=10, progress=False)
+    assert [s.reference for s in rep.sequences] == ["stereo"]
+    assert rep.to_dict()["sequences"][0]["reference"] == "stereo"
+    con = Console(record=True, width=200)
+    for t in report_tables(rep):
+        con.print(t)
+    assert "stereo" in con.export_text() and "metric reference" in con.export_text()

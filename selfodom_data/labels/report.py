@@ -96,6 +96,7 @@ class SequenceReport:
     time_s: np.ndarray = field(repr=False)  # seconds since the first frame
     frames_acc: dict[str, np.ndarray] = field(default_factory=dict, repr=False)  # per-frame label accuracy
     accuracy: dict[str, Any] = field(default_factory=dict)  # accuracy_stats of the sequence
+    reference: str = "lidar"  # the metric reference of lidar_depth (reference_of)
 
     @property
     def name(self) -> str:
@@ -139,6 +140,7 @@ class Report:
                         "model_file": s.model_file,
                         "model_sha256": s.model_sha256,
                         **s.stats,
+                        "reference": s.reference,
                         "accuracy": s.accuracy,
                     }
                     for s in self.sequences
@@ -158,6 +160,17 @@ def _nan_to_none(x: Any) -> Any:
     if isinstance(x, list):
         return [_nan_to_none(v) for v in x]
     return x
+
+
+def reference_of(store: ShardStore) -> str:
+    """The metric reference of a store's ``lidar_depth`` in a few words: its ``depth_reference`` attribute
+    up to the first ``:`` (``stereo``, ``lidar``, ``none``), else ``lidar`` (with its ``lidar_source``)."""
+    a = store.attrs
+    ref = a.get("depth_reference")
+    if ref:
+        return str(ref).split(":")[0]
+    src = a.get("lidar_source")
+    return f"lidar ({src})" if src else "lidar"
 
 
 def _time(store: ShardStore) -> np.ndarray:
@@ -257,6 +270,7 @@ def report_shards(
                     _time(st),
                     frames,
                     acc.accuracy_stats(frames),
+                    reference_of(st),
                 )
             )
         if not seqs:
@@ -347,6 +361,7 @@ def _model_pass(
         _time(st),
         frames,
         acc.accuracy_stats(frames),
+        reference_of(st),
     )
 
 
@@ -400,21 +415,28 @@ def report_tables(report: Report) -> list[Any]:
     for k, v in report.splits.items():
         t2.add_row(k, str(v["sequences"]), *(_fmt(v[c]) for c, _ in _COLUMNS))
     t3 = Table(
-        title=f"pseudo-label accuracy vs LIDAR (near < {acc.NEAR_FAR_M:g} m <= far; too poor: AbsRel > "
-        f"{acc.ABSREL_MAX} or |bias near| > {acc.NEAR_BIAS_MAX})"
+        title=f"pseudo-label accuracy vs the metric reference (LIDAR, stereo: column 'reference'; near < "
+        f"{acc.NEAR_FAR_M:g} m <= far; too poor: AbsRel > {acc.ABSREL_MAX} or |bias near| > "
+        f"{acc.NEAR_BIAS_MAX})"
     )
     for h, _ in _ACC_COLUMNS:
-        t3.add_column(h, justify="left" if h in ("sequence / split", "labels") else "right")
-    rows = [(s.name, s.accuracy) for s in report.sequences]
-    rows += [(f"split {k}", v["accuracy"]) for k, v in report.splits.items()]
-    for name, a in rows:
+        t3.add_column(h, justify="left" if h in ("sequence / split", "reference", "labels") else "right")
+    refs: dict[str, set[str]] = {s.split: set() for s in report.sequences}
+    for s in report.sequences:
+        refs[s.split].add(s.reference)
+    rows = [(s.name, s.reference, s.accuracy) for s in report.sequences]
+    rows += [
+        (f"split {k}", ", ".join(sorted(refs.get(k, ()))), v["accuracy"]) for k, v in report.splits.items()
+    ]
+    for name, ref, a in rows:
         verdict = "TOO POOR: " + acc.verdict(a) if a.get("too_poor") else "ok"
-        t3.add_row(name, *(_fmt_acc(k, a.get(k)) for _, k in _ACC_COLUMNS[1:-1]), verdict)
+        t3.add_row(name, ref, *(_fmt_acc(k, a.get(k)) for _, k in _ACC_COLUMNS[2:-1]), verdict)
     return [t1, t2, t3]
 
 
 _ACC_COLUMNS = (
     ("sequence / split", ""),
+    ("reference", ""),
     ("frames", "label_frames"),
     ("AbsRel", "absrel"),
     ("δ<1.25", "delta1"),

@@ -37,7 +37,7 @@ CAM_HZ, IMU_HZ, GT_HZ, LIDAR_HZ = 20.0, 200.0, 200.0, 10.0
 GT_OFFSET_S = 0.0025
 RIG_HEIGHT_M = 1.2
 # EuRoC MH_01_easy mav0/cam{0,1}/sensor.yaml (intrinsics fu fv cu cv, radtan k1 k2 p1 p2, T_BS row-major)
-EUROC_CAMERAS: dict[str, dict[str, list[Any]]] = {
+VI_SENSOR_CAMERAS: dict[str, dict[str, list[Any]]] = {
     "cam0": {
         "intrinsics": [458.654, 457.296, 367.215, 248.375],
         "radtan": [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05],
@@ -89,7 +89,7 @@ def camera_calibs(camera_model: str = "radtan", scale: float = 1.0) -> dict[str,
     w, h = int(round(WIDTH * scale)), int(round(HEIGHT * scale))
     out: dict[str, CameraCalib] = {}
     T_ci: dict[str, np.ndarray] = {}
-    for name, c in EUROC_CAMERAS.items():
+    for name, c in VI_SENSOR_CAMERAS.items():
         fu, fv, cu, cv = (float(x) for x in c["intrinsics"])
         D = np.array(c["radtan"], dtype=np.float64)
         if camera_model == "equidistant":

@@ -50,8 +50,11 @@ class Bag:
         self.topics = {c.topic: c.msgtype for c in self.reader.connections}
 
     def _open(self) -> Any:
-        from rosbags.highlevel import AnyReader
-        from rosbags.typesys import Stores, get_typestore
+        try:
+            from rosbags.highlevel import AnyReader
+            from rosbags.typesys import Stores, get_typestore
+        except ImportError:
+            raise RosbagError(f"{self.path}: reading bags needs rosbags (pip install 'selfodom[rosbag]')") from None
 
         try:
             r = AnyReader([self.path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
