@@ -54,7 +54,9 @@ class Bag:
             from rosbags.highlevel import AnyReader
             from rosbags.typesys import Stores, get_typestore
         except ImportError:
-            raise RosbagError(f"{self.path}: reading bags needs rosbags (pip install 'selfodom[rosbag]')") from None
+            raise RosbagError(
+                f"{self.path}: reading bags needs rosbags: pip install 'selfodom[rosbag]'"
+            ) from None
 
         try:
             r = AnyReader([self.path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
