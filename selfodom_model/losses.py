@@ -291,3 +291,35 @@ def refine_loss(
             if k not in ("total", "min_valid_frac", "n_empty_pairs"):
                 out[f"{k}_{tag}"] = v
     return out
+
+
+# ----------------------------------------------------------------------------------- scale anchors
+def depth_scale_anchor(depths: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    """Scale-only term of the fine stage: the mean over frames of
+    ``(mean_p log D(p) - mean_p log D_ref(p))^2`` over the pixels where ``D_ref > 0``.
+
+    ``depths``, ``reference`` (B,n,1,H,W) metres (the reference: the ε-scaled pseudo labels). Per frame it
+    constrains only the geometric mean of the depth, not its shape; it pins the one direction the refine
+    loss is blind to (``refine_loss(s D, s t) = refine_loss(D, t)``). Frames without a reference pixel
+    contribute 0."""
+    with _no_autocast(depths.device):
+        d = depths.float().flatten(2)
+        r = reference.float().flatten(2)
+        m = r > 0
+        cnt = m.sum(-1).clamp_min(1)
+        ld = (torch.log(d.clamp_min(1e-6)) * m).sum(-1) / cnt
+        lr = (torch.log(r.clamp_min(1e-6)) * m).sum(-1) / cnt
+        has = (m.sum(-1) > 0).float()
+        return ((ld - lr) ** 2 * has).sum() / has.sum().clamp_min(1.0)
+
+
+def pose_scale_anchor(poses: torch.Tensor, reference: torch.Tensor, min_motion: float = 0.05) -> torch.Tensor:
+    """Scale-only term against a reference PoseNet (the coarse stage's, frozen): the mean over windows of
+    ``(log sum_i |t_i| - log sum_i |t_ref,i|)^2`` for windows whose reference moves more than
+    ``min_motion`` m in all. ``poses``, ``reference`` (B,n-1,6) [t (m), r]; the reference carries no grad."""
+    with _no_autocast(poses.device):
+        lp = poses[..., :3].float().norm(dim=-1).sum(-1)
+        lr = reference[..., :3].float().detach().norm(dim=-1).sum(-1)
+        ok = (lr > min_motion).float()
+        e = (torch.log(lp.clamp_min(1e-6)) - torch.log(lr.clamp_min(1e-6))) ** 2
+        return (e * ok).sum() / ok.sum().clamp_min(1.0)

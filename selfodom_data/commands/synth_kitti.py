@@ -19,6 +19,14 @@ def synth_kitti(
     seed: int = typer.Option(0, "--seed", help="World / trajectory / jitter seed."),
     gap: bool = typer.Option(False, "--gap/--no-gap", help="Cut a 0.25 s hole into the 100 Hz extract OXTS."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace drives that already exist."),
+    motion: str = typer.Option(
+        "gentle",
+        "--motion",
+        help="gentle (near-constant speed) | wide | urban (speed changes, stops, corners).",
+    ),
+    imu_noise: str = typer.Option(
+        "none", "--imu-noise", help="IMU readings: none (exact) | mems (noise, bias)."
+    ),
 ) -> None:
     """Render synthetic drives in the exact KITTI raw layout (sync + extract OXTS) from an open3d world."""
     from selfodom_data.synth.kitti import SynthKittiError, drive_names, write_kitti_raw
@@ -36,6 +44,8 @@ def synth_kitti(
             gap=gap,
             overwrite=overwrite,
             progress=True,
+            motion=motion,
+            imu_noise=imu_noise,
         )
     except SynthKittiError as e:
         fail(str(e))

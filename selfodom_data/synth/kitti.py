@@ -19,10 +19,13 @@ import json
 import shutil
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from selfodom_data.geometry import rigid
+from selfodom_data.synth.imu_noise import IMU_NOISE, add_imu_noise
+from selfodom_data.synth.motion import REGIMES, ProfileTrajectory
 from selfodom_data.synth.scene import GRAVITY, Trajectory, make_world
 
 DATE = "2011_09_26"
@@ -37,6 +40,10 @@ GAP_LENGTH = 0.25  # s of extract OXTS removed with gap=True
 EARTH_RADIUS = 6378137.0  # m, pykitti's Mercator radius
 EPOCH0 = "2011-09-26 13:02:25.964389445"  # drive 9001 frame 0; drive 90xx starts (xx-1) * 1000 s later
 LAT0, LON0, ALT0 = 49.011, 8.4236, 113.0  # Karlsruhe-like origin of the world frame (world z = 0 is ALT0)
+
+
+# columns ax ay az, then wx wy wz, of an OXTS packet (body frame; what the KITTI reader takes as the IMU)
+IMU_COLUMNS = np.r_[11:14, 17:20]
 
 
 class SynthKittiError(ValueError):
@@ -400,8 +407,16 @@ def write_kitti_raw(
     n_azimuth: int = 2048,
     overwrite: bool = False,
     progress: bool = False,
+    motion: str = "gentle",
+    imu_noise: str = "none",
 ) -> list[Path]:
     """Write synthetic KITTI raw drives and their truth files; returns the ``<drive>_sync`` folders.
+
+    ``motion``: ``gentle`` (the default drives: nearly constant speed, a gentle curve) or a
+    :data:`~selfodom_data.synth.motion.REGIMES` name (``wide``, ``urban``: speed plateaus with acceleration,
+    braking and a stop, curves and sharp corners; the benchmark drives). ``imu_noise``: ``none`` (exact
+    readings) or an :data:`~selfodom_data.synth.imu_noise.IMU_NOISE` model applied to the OXTS
+    accelerometer and gyroscope columns (the truth file keeps the exact readings and the drawn biases).
 
     ``gap=True`` removes ``GAP_LENGTH`` s of extract OXTS inside the interval after camera frame
     n_frames // 2 (recorded in ``truth["imu_gap"]``).  Each drive is written under a hidden temporary name
@@ -415,6 +430,10 @@ def write_kitti_raw(
         raise SynthKittiError(f"n_frames must be >= 2, got {n_frames}")
     if width < 16 or height < 16:
         raise SynthKittiError(f"image size {width}x{height} is too small (min 16x16)")
+    if motion != "gentle" and motion not in REGIMES:
+        raise SynthKittiError(f"motion {motion!r}: choose gentle or one of {', '.join(REGIMES)}")
+    if imu_noise not in IMU_NOISE:
+        raise SynthKittiError(f"imu_noise {imu_noise!r}: choose one of {', '.join(IMU_NOISE)}")
     if not drives or len(set(drives)) != len(drives):
         raise SynthKittiError(f"drives must be a non-empty list of distinct names, got {drives}")
     numbers = [_drive_number(d) for d in drives]
@@ -428,7 +447,7 @@ def write_kitti_raw(
                 f"{f} exists with other calibration values (another image size?); "
                 "use a new output folder or overwrite"
             )
-    params = {
+    params: dict[str, Any] = {
         "n_frames": int(n_frames),
         "width": int(width),
         "height": int(height),
@@ -436,6 +455,10 @@ def write_kitti_raw(
         "gap": bool(gap),
         "n_azimuth": int(n_azimuth),
     }
+    if motion != "gentle":  # recorded only when not the default (earlier drives keep their parameters)
+        params["motion"] = motion
+    if imu_noise != "none":
+        params["imu_noise"] = imu_noise
     done: set[str] = set()
     for d in drives:
         targets = (date_dir / f"{d}_sync", date_dir / f"{d}_extract", truth_dir / f"{d}.npz")
@@ -496,6 +519,8 @@ def write_kitti_raw(
                     overwrite,
                     bar,
                     cv2,
+                    motion,
+                    imu_noise,
                 )
             )
     finally:
@@ -529,12 +554,18 @@ def _write_drive(
     overwrite: bool,
     bar,
     cv2,
+    motion: str = "gentle",
+    imu_noise: str = "none",
 ) -> Path:
     date_dir = out_root / DATE
     ss = np.random.SeedSequence([int(seed), number])
     drive_seed = int(ss.generate_state(1)[0])
     rng = np.random.default_rng(ss.spawn(1)[0])
-    traj = Trajectory(drive_seed)
+    traj: Trajectory = (
+        Trajectory(drive_seed)
+        if motion == "gentle"
+        else ProfileTrajectory(drive_seed, REGIMES[motion], duration=n_frames * CAMERA_PERIOD)
+    )
     origin = (LAT0 + rng.uniform(-0.01, 0.01), LON0 + rng.uniform(-0.01, 0.01), ALT0 + rng.uniform(-3, 3))
 
     # clocks (integer nanoseconds)
@@ -575,6 +606,12 @@ def _write_drive(
     T_wv = T_wi @ T_imu_velo
     depth_all = np.zeros((n_frames, height, width), np.float32)
     rec = oxts_records(traj, t_cam, origin)
+    noise = IMU_NOISE[imu_noise]
+    noise_rng = np.random.default_rng(np.random.SeedSequence([int(seed), number, 2718]))
+    bias = None
+    if noise is not None:  # the sync packets are readings of the same IMU: same bias, own white noise
+        rec_imu, bias = add_imu_noise(rec[:, IMU_COLUMNS], 1.0 / CAMERA_PERIOD, noise, noise_rng)
+        rec[:, IMU_COLUMNS] = rec_imu
     n_points = np.zeros(n_frames, np.int64)
     for i in range(n_frames):
         rgb, depth = _render_camera(world, T_wc[i], K, width, height)
@@ -607,6 +644,10 @@ def _write_drive(
     )
 
     rec_e = oxts_records(traj, t_ext, origin)
+    if noise is not None:
+        rec_e[:, IMU_COLUMNS], _ = add_imu_noise(
+            rec_e[:, IMU_COLUMNS], 1.0 / OXTS_PERIOD, noise, noise_rng, bias
+        )
     for j in range(len(t_ext)):
         (tmp_ext / "oxts" / "data" / f"{j:010d}.txt").write_text(format_oxts_line(rec_e[j]) + "\n")
     _write_lines(tmp_ext / "oxts" / "timestamps.txt", [format_timestamp(int(n)) for n in ext_ns])
@@ -636,6 +677,12 @@ def _write_drive(
         "seed": np.int64(seed),
         "drive_seed": np.int64(drive_seed),
     }
+    if noise is not None and bias is not None:
+        truth["imu_measured"] = rec_e[:, IMU_COLUMNS]  # what the extract OXTS files hold
+        truth["imu_bias"] = bias  # ax ay az (m/s^2) wx wy wz (rad/s), body frame
+        truth["imu_noise"] = np.array(json.dumps(noise.to_dict()))
+    if motion != "gentle":
+        truth["speed"] = np.linalg.norm(traj.velocity(t_cam), axis=1)  # m/s at the camera frames
     truth_path = out_root / "synth_truth" / f"{drive}.npz"
     tmp_truth = truth_path.with_name(f".{drive}.npz.partial")
     save_npz_deterministic(tmp_truth, truth)

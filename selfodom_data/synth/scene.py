@@ -127,6 +127,13 @@ class Trajectory:
         ddy = self.A * self.w_y**2 * np.cos(wy)
         return x, y, dx, dy, ddx, ddy
 
+    varied = False  # the road stays within 90 degrees of its start (make_world interpolates along x_r)
+
+    def heading(self, t: np.ndarray) -> np.ndarray:
+        """Road-frame heading (rad) of the motion: the direction of the horizontal velocity."""
+        _, _, dx, dy, _, _ = self.road_xy(t)
+        return np.arctan2(dy, dx)
+
     def _z(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         ph = self.w_z * t + self.p_z
         return (
@@ -309,7 +316,7 @@ class World:
         faces: np.ndarray,
         tri_obj: np.ndarray,
         obj: dict[str, np.ndarray],
-        road: dict[str, np.ndarray],
+        road: dict[str, Any],
         extent: float,
     ):
         import open3d as o3d
@@ -524,6 +531,8 @@ class World:
         c, s_ = np.cos(-r["yaw0"]), np.sin(-r["yaw0"])
         xr = c * p[:, 0] - s_ * p[:, 1]
         yr = s_ * p[:, 0] + c * p[:, 1]
+        if "polyline" in r:  # a road that turns: the nearest point of the centre line
+            return r["polyline"].coords(xr, yr)
         yc = np.interp(xr, r["x"], r["y"])
         th = np.interp(xr, r["x"], r["theta"])
         s = np.interp(xr, r["x"], r["s"])
@@ -605,6 +614,40 @@ class World:
         return pts
 
 
+# ----------------------------------------------------------------------------------------- road
+class RoadPolyline:
+    """The centre line of a road that may turn by any angle (road frame, metres), resampled every
+    ``spacing`` m of arc length, with a KD-tree for nearest-point queries."""
+
+    CLEARANCE_M = 3.8  # no object footprint point nearer than this to the centre line (lanes: 3.6 m)
+
+    def __init__(self, x: np.ndarray, y: np.ndarray, s: np.ndarray, spacing: float = 0.25):
+        from scipy.spatial import cKDTree
+
+        q = np.arange(float(s[0]), float(s[-1]) + 1e-9, spacing)
+        self.s = q
+        self.x, self.y = np.interp(q, s, x), np.interp(q, s, y)
+        dx, dy = np.gradient(self.x), np.gradient(self.y)
+        n = np.hypot(dx, dy) + 1e-12
+        self.tx, self.ty = dx / n, dy / n
+        self.tree = cKDTree(np.stack([self.x, self.y], 1))
+
+    def coords(self, xr: np.ndarray, yr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(arc length, signed lateral offset, + = left) of road-frame points."""
+        _, k = self.tree.query(np.stack([xr, yr], 1))
+        ex, ey = xr - self.x[k], yr - self.y[k]
+        along = ex * self.tx[k] + ey * self.ty[k]
+        return self.s[k] + along, self.tx[k] * ey - self.ty[k] * ex
+
+    def too_close(self, verts: np.ndarray, center: np.ndarray, R0: np.ndarray) -> bool:
+        """Whether an object (world vertices, centre) has a footprint point within CLEARANCE_M of the road:
+        its vertices, centre and the midpoints between the centre and each vertex, in the road frame."""
+        pts = np.concatenate([verts, np.asarray(center)[None], 0.5 * (verts + np.asarray(center)[None])])
+        pr = pts @ R0  # world -> road frame (R0 rotates road to world)
+        d, _ = self.tree.query(pr[:, :2])
+        return bool(d.min() < self.CLEARANCE_M)
+
+
 # ----------------------------------------------------------------------------------------- world
 def make_world(
     seed: int = 0, trajectory: Trajectory | None = None, t_range: tuple[float, float] = (-5.0, 90.0)
@@ -618,13 +661,19 @@ def make_world(
     traj = trajectory if trajectory is not None else Trajectory(seed)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 31337]))
     ts = np.arange(t_range[0], t_range[1] + 1e-9, 0.05)
-    x, y, dx, dy, _, _ = traj.road_xy(ts)
-    theta = np.arctan2(dy, dx)
+    x, y, _, _, _, _ = traj.road_xy(ts)
+    theta = traj.heading(ts)
     s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
     s0 = float(np.interp(0.0, ts, s))
     s = s - s0
-    road = {"x": x, "y": y, "theta": theta, "s": s, "yaw0": traj.yaw0}
+    clear = None
+    if traj.varied:  # standing still repeats s: keep strictly increasing samples for interpolation
+        keep = np.concatenate([[True], np.diff(s) > 1e-6])
+        x, y, theta, s = x[keep], y[keep], theta[keep], s[keep]
+    road: dict[str, Any] = {"x": x, "y": y, "theta": theta, "s": s, "yaw0": traj.yaw0}
     R0 = rot_z(traj.yaw0)
+    if traj.varied:
+        road["polyline"] = clear = RoadPolyline(x, y, s)
 
     def at(sq: float, lat: float, h: float = 0.0) -> tuple[np.ndarray, float]:
         xq, yq, thq = np.interp(sq, s, x), np.interp(sq, s, y), np.interp(sq, s, theta)
@@ -637,6 +686,8 @@ def make_world(
 
     def add(kind: int, v: np.ndarray, f: np.ndarray, center: np.ndarray, yaw: float, size, color) -> None:
         nonlocal nv
+        if clear is not None and clear.too_close(v, center, R0):
+            return  # a turning road comes back past it: keep the road free
         oid = len(kinds)
         V.append(v)
         F.append(f + nv)
