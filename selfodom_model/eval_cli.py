@@ -204,7 +204,7 @@ def predict(
 ) -> None:
     """Run PoseNet over sliding windows of every sequence and write KITTI and TUM trajectories."""
     from selfodom_model.evaluate.predict import run_predict
-    from selfodom_model.training.checkpoint import CheckpointError
+    from selfodom_model.runtime.weights import CheckpointError
 
     errors: tuple[type[Exception], ...] = (*_errors(), CheckpointError)
     try:

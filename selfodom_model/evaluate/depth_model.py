@@ -18,7 +18,7 @@ from selfodom_model.evaluate.depth import MAX_DEPTH, MIN_DEPTH, DepthAccumulator
 def load_depth_model(path: str | Path, device: str = "cpu") -> Any:
     """The TorchScript depth model at ``path`` (eval mode); DepthInputError naming the file when it is
     missing or unreadable."""
-    from selfodom_model.training.export import load_torchscript
+    from selfodom_model.runtime.torchscript import load_torchscript
 
     return load_torchscript(
         path,

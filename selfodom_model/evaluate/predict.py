@@ -29,7 +29,7 @@ from __future__ import annotations
 import json
 import re
 import warnings
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -171,26 +171,6 @@ def cam2_cam0_from_attrs(attrs: dict[str, Any], where: str = "") -> tuple[np.nda
 
 
 # --------------------------------------------------------------------------------------- model running
-def _cfg_get(cfg: Any, names: Iterable[str], default: Any = None) -> Any:
-    """First value of any key in ``names`` found in a (nested) dict / attribute config."""
-    names = list(names)
-    stack = [cfg]
-    seen = 0
-    while stack and seen < 200:
-        seen += 1
-        c = stack.pop(0)
-        if c is None:
-            continue
-        d = c if isinstance(c, dict) else getattr(c, "__dict__", None)
-        if not isinstance(d, dict):
-            continue
-        for n in names:
-            if n in d and d[n] is not None and not isinstance(d[n], dict):
-                return d[n]
-        stack.extend(v for v in d.values() if isinstance(v, dict) or hasattr(v, "__dict__"))
-    return default
-
-
 def _default_vec_to_mat() -> Callable[[np.ndarray], np.ndarray]:
     """PoseNet 6-vectors -> matrices with the model's own ``selfodom_model.geometry.pose_vec_to_mat``
     (torch, float64: exact rotations), on numpy arrays."""
@@ -240,15 +220,15 @@ def predict_store(
     ``window``: frames per window (default: the shard's ``window_length``); windows are recomputed with
     ``compute_window_starts(frame_index, window, stride)`` so they never span a frame gap, and no window
     is dropped for an invalid IMU interval (the shard's IMU values are passed as stored; the count of
-    such intervals is returned). Inputs are prepared with the trainer's own functions
-    (``selfodom_model.training.data``): images uint8 -> float [0,1] (grey repeated to 3 channels), resized to
+    such intervals is returned). Inputs are prepared with the transforms training uses
+    (``selfodom_model.runtime.inputs``): images uint8 -> float [0,1] (grey repeated to 3 channels), resized to
     ``size`` (H,W) when given; IMU (B,n−1,m,6) rotated into the camera frame when
     ``imu_frame="camera"``; passed only when ``use_imu`` (default: ``posenet.use_imu``).
     """
     import torch
 
     from selfodom_data.shards import compute_window_starts
-    from selfodom_model.training.data import imu_to_frame, resize_images, to_float_images
+    from selfodom_model.runtime.inputs import imu_to_frame, resize_images, to_float_images
 
     n = int(window or store.attrs["window_length"])
     N = store.n_frames
@@ -341,23 +321,21 @@ def run_predict(
     policy: str = "once",
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Load a trained PoseNet (``selfodom_model.training.weights.load_posenet``) and predict every selected
+    """Load a trained PoseNet (``selfodom_model.runtime.weights.load_posenet``) and predict every selected
     store.
 
-    Window length, resolution, ``use_imu`` and ``imu_frame`` come from the run's config (``window``,
-    ``height``/``width``, ``use_imu``, ``imu_frame``); the shard's ``window_length`` when absent.
+    Window length, resolution and ``imu_frame`` come from what the file records of its training (a
+    trainer checkpoint's config, an export's metadata: :class:`~selfodom_model.runtime.weights.PoseFeed`);
+    the shard's ``window_length`` and resolution when it records none; ``use_imu`` is the network's.
     """
     from selfodom_data.shards import open_stores
-    from selfodom_model.training.weights import load_posenet
+    from selfodom_model.runtime.weights import load_posenet
 
     if policy not in POLICIES:
         raise ValueError(f"unknown chaining policy {policy!r} (choose from {', '.join(POLICIES)})")
-    posenet, cfg = load_posenet(run_or_ckpt)
+    posenet, feed = load_posenet(run_or_ckpt)
     posenet = posenet.to(device)
-    window = _cfg_get(cfg, ("window", "window_length"))
-    h, w = _cfg_get(cfg, ("height",)), _cfg_get(cfg, ("width",))
-    size = (int(h), int(w)) if h and w else None
-    imu_frame = str(_cfg_get(cfg, ("imu_frame",), "camera"))
+    window, size, imu_frame = feed.window, feed.size, feed.imu_frame
     stores = open_stores(shards, split=split, sequences=sequences)
     if not stores:
         raise ValueError(

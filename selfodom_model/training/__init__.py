@@ -3,15 +3,18 @@
 - :mod:`.config`: the flat run :class:`Config` (YAML <- flags <- ``key=value``), bundled pipelines
 - :mod:`.data`: :class:`WindowDataset` over shard windows, :class:`EpochSampler`, the loader, split checks
 - :mod:`.distributed`: torchrun process group, device, collectives
-- :mod:`.weights`: networks from a Config, weights from any file, :func:`load_posenet`
+- :mod:`.weights`: networks from a Config, :func:`load_posenet` with its Config (reading weights from any
+  file, the input transforms and the TorchScript loader live in :mod:`selfodom_model.runtime`, shared
+  with evaluation, and are re-exported here)
+- :mod:`.stage_specs`: the one table of what each stage does (loss, depths, networks, lrs, starts)
 - :mod:`.stages`: the loss of a batch in each stage, the translation-ratio diagnostic
 - :mod:`.trainer`: :class:`Trainer` and :func:`train` (the entry point)
 - :mod:`.runlog`: ``metrics.jsonl`` / TensorBoard, the stop-signal flag
-- :mod:`.checkpoint`: trainer checkpoints and RNG state; :mod:`.export`: TorchScript files (the one loader)
+- :mod:`.checkpoint`: trainer checkpoints and RNG state; :mod:`.export`: TorchScript exports
 
 The main names are re-exported here, lazily (``from selfodom_model.training import Config, train``): a
-name's module is imported on first use, so ``selfodom_model.training.weights`` (what ``selfodom-eval
-predict`` needs) loads without the trainer.
+name's module is imported on first use, so ``from selfodom_model.training import load_posenet`` loads
+without the trainer.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Trainer checkpoints: atomic fsynced save, weights-only loading of foreign files, RNG state capture/restore.
+"""Trainer checkpoints: atomic fsynced save and RNG state capture/restore.
 
 A trainer checkpoint (``RUN/checkpoints/last.pt``) is a dict with the keys ``posenet``, ``depthnet``
 (state dicts), ``optimizer``, ``config`` (the resolved config as a dict), ``stage``, ``epoch`` (epochs
@@ -6,6 +6,10 @@ completed in ``stage``), ``step`` (optimiser steps of the whole run), ``rng`` an
 ``format``, ``batch_in_epoch`` (batches of the running epoch already done; 0 at epoch end),
 ``stages_done`` and ``rng_ranks`` (every DDP rank's RNG state). Everything is stored as tensors and
 plain Python values, so ``torch.load(..., weights_only=True)`` reads it.
+
+Reading checkpoints (and any other weights file) is :mod:`selfodom_model.runtime.weights`' job, shared with
+evaluation; its names are re-exported here. This module adds the trainer's side: the atomic save and the
+RNG state.
 """
 
 from __future__ import annotations
@@ -18,12 +22,28 @@ import numpy as np
 import torch
 
 from selfodom_model.atomic import atomic_write
+from selfodom_model.runtime.weights import (
+    CHECKPOINT_FORMAT,
+    CheckpointError,
+    extract_state_dict,
+    is_trainer_checkpoint,
+    load_file,
+    load_weights,
+    resolve_checkpoint,
+)
 
-CHECKPOINT_FORMAT = "selfodom-train-checkpoint-v1"
-
-
-class CheckpointError(RuntimeError):
-    """A checkpoint file is missing or unreadable."""
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "CheckpointError",
+    "save_checkpoint",
+    "load_file",
+    "is_trainer_checkpoint",
+    "resolve_checkpoint",
+    "extract_state_dict",
+    "load_weights",
+    "get_rng_state",
+    "set_rng_state",
+]
 
 
 def save_checkpoint(obj: dict[str, Any], path: str | Path) -> Path:
@@ -34,69 +54,6 @@ def save_checkpoint(obj: dict[str, Any], path: str | Path) -> Path:
             torch.save(obj, f)
 
     return atomic_write(path, write, fsync=True)
-
-
-def load_file(path: str | Path) -> Any:
-    p = Path(path)
-    if not p.is_file():
-        raise CheckpointError(f"{p}: checkpoint file not found")
-    try:
-        return torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001
-        raise CheckpointError(f"{p}: not a readable torch checkpoint ({type(e).__name__}: {e})") from e
-
-
-def is_trainer_checkpoint(obj: Any) -> bool:
-    return isinstance(obj, dict) and obj.get("format") == CHECKPOINT_FORMAT
-
-
-def resolve_checkpoint(run_or_ckpt: str | Path) -> Path:
-    """A RUN folder -> its ``checkpoints/last.pt``; a file -> itself."""
-    p = Path(run_or_ckpt)
-    if p.is_dir():
-        for c in (p / "checkpoints" / "last.pt", p / "model.pt"):
-            if c.is_file():
-                return c
-        raise CheckpointError(f"{p}: no checkpoints/last.pt in this run folder")
-    if not p.is_file():
-        raise CheckpointError(f"{p}: checkpoint file or run folder not found")
-    return p
-
-
-def _strip(sd: dict[str, Any]) -> dict[str, Any]:
-    """Drop DDP / torch.compile prefixes from state-dict keys."""
-    out = {}
-    for k, v in sd.items():
-        for pre in ("module.", "_orig_mod."):
-            while k.startswith(pre):
-                k = k[len(pre) :]
-        out[k] = v
-    return out
-
-
-def extract_state_dict(obj: Any, which: str) -> dict[str, torch.Tensor] | None:
-    """The ``which`` ("posenet" | "depthnet") weights of a trainer checkpoint, a ``{which: sd}`` dict, a
-    ``{"state_dict": sd}`` dict or a plain state dict (returned as is). None when absent."""
-    if not isinstance(obj, dict):
-        return None
-    if which in obj and isinstance(obj[which], dict):
-        return _strip(obj[which])
-    if "state_dict" in obj and isinstance(obj["state_dict"], dict):
-        return _strip(obj["state_dict"])
-    if obj and all(isinstance(v, torch.Tensor) for v in obj.values()):
-        return _strip(obj)
-    return None
-
-
-def load_weights(module: torch.nn.Module, sd: dict[str, torch.Tensor], what: str) -> list[str]:
-    """Load matching tensors (same name and shape) into ``module``; returns the keys of ``module`` left
-    at their current values. Raises CheckpointError when nothing matches (wrong file)."""
-    own = module.state_dict()
-    ok = {k: v for k, v in sd.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
-    if not ok:
-        raise CheckpointError(f"{what}: no tensor matches the network (wrong kind of checkpoint?)")
-    module.load_state_dict(ok, strict=False)
-    return sorted(set(own) - set(ok))
 
 
 # ------------------------------------------------------------------------------------------ RNG state

@@ -22,8 +22,10 @@ import yaml
 
 from selfodom_model.atomic import atomic_write_text
 
-STAGES = ("all", "coarse", "fine", "depth-pretrain")
-TRAIN_STAGES = ("coarse", "fine", "depth-pretrain")
+from .stage_specs import RUNS, STAGE_SPECS, stage_spec
+
+STAGES = tuple(RUNS)  # all (= coarse then fine), coarse, fine, depth-pretrain
+TRAIN_STAGES = tuple(STAGE_SPECS)
 PIPELINES_DIR = Path(__file__).resolve().parents[2] / "pipelines"  # the repository's (source tree)
 
 
@@ -113,30 +115,25 @@ class Config:
 
     # ---------------------------------------------------------------- helpers
     def epochs(self, stage: str) -> int:
-        return int(getattr(self, "epochs_" + stage.replace("-", "_")))
+        return stage_spec(stage).epochs(self)
 
     def label_depths(self, stage: str) -> bool:
         """Whether ``stage``'s depths are the shards' pseudo labels (coarse; fine with
         ``fine_depth_source=pseudo``) rather than DepthNet's, which is then neither run nor trained."""
-        return stage == "coarse" or (stage == "fine" and self.fine_depth_source == "pseudo")
+        return stage_spec(stage).label_depths(self)
 
     def stage_lrs(self, stage: str) -> list[float]:
         """Learning rates of the stage's parameter groups: [PoseNet] when the depths are the labels
         (:meth:`label_depths`), [PoseNet, DepthNet] else."""
-        if stage == "coarse":
-            return [self.lr_coarse]
-        if stage == "fine" and self.label_depths(stage):
-            return [self.lr_fine]
-        if stage == "fine":
-            return [self.lr_fine, self.lr_fine if self.lr_fine_depth is None else self.lr_fine_depth]
-        return [self.lr(stage)] * 2
+        return stage_spec(stage).lrs(self)
 
     def lr(self, stage: str) -> float:
-        return float(getattr(self, "lr_" + stage.replace("-", "_")))
+        """The stage's PoseNet learning rate."""
+        return stage_spec(stage).lr(self)
 
     def stages(self) -> list[str]:
         """The stages this config runs, in order."""
-        return ["coarse", "fine"] if self.stage == "all" else [self.stage]
+        return list(RUNS[self.stage])
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -2,8 +2,10 @@
 loader, and the facts of a split the trainer checks before a run (labels, bundled config, IMU statistics).
 
 Reads only through :mod:`selfodom_data.shards` (numpy + zarr); poses, intrinsics and sparse depth are
-resized / related with :mod:`selfodom_data.geometry`. Zarr stores are opened lazily in each
-process (DataLoader worker) on first use; only paths and small metadata arrays live in the parent.
+resized / related with :mod:`selfodom_data.geometry`; images and IMU go through the input transforms
+shared with evaluation (:mod:`selfodom_model.runtime.inputs`, re-exported here). Zarr stores are opened
+lazily in each process (DataLoader worker) on first use; only paths and small metadata arrays live in the
+parent.
 
 A sample (one window of n frames, n-1 intervals) is a dict of tensors:
 
@@ -44,9 +46,10 @@ from selfodom_data.shards import (
     enable_zarrs,
     open_stores,
 )
-from selfodom_model.geometry import imu_to_camera
+from selfodom_model.runtime.inputs import imu_to_frame, resize_images, to_float_images
 
 from .config import Config, pipeline_path
+from .stage_specs import stage_spec
 
 __all__ = [
     "LabelsMissingError",
@@ -87,21 +90,6 @@ def label_help(shards: str | Path) -> str:
 
 
 # ------------------------------------------------------------------------------------------- pure maths
-def imu_to_frame(imu: np.ndarray, T_cam_imu: np.ndarray, frame: str) -> np.ndarray:
-    """IMU readings (..., 6) in the IMU body frame -> the frame the network sees (``camera`` or ``imu``).
-
-    Rotation only (``selfodom_model.geometry.imu_to_camera``); lever-arm terms neglected."""
-    if frame == "imu":
-        return np.asarray(imu, dtype=np.float32)
-    if frame != "camera":
-        raise ValueError(f"imu_frame must be camera or imu, got {frame!r}")
-    out = imu_to_camera(
-        torch.from_numpy(np.asarray(imu, dtype=np.float64)),
-        torch.from_numpy(np.asarray(T_cam_imu, dtype=np.float64)),
-    )
-    return out.numpy().astype(np.float32)
-
-
 def jitter_params(
     rng: np.random.Generator, prob: float, brightness: float, contrast: float, gamma: float
 ) -> tuple[float, float, float]:
@@ -151,19 +139,6 @@ def device_images(
     if x.shape[2] == 1:
         x = x.expand(-1, -1, 3, -1, -1).contiguous()
     return x, jitter_images(x, batch["jitter"].to(device, non_blocking=non_blocking))
-
-
-def to_float_images(image_u8: np.ndarray) -> torch.Tensor:
-    """(n,H,W,C) uint8, C in {1,3} -> (n,3,H,W) float32 in [0,1] (grey repeated to 3 channels)."""
-    x = torch.from_numpy(np.ascontiguousarray(image_u8)).permute(0, 3, 1, 2).float().div_(255.0)
-    return x.expand(-1, 3, -1, -1).contiguous() if x.shape[1] == 1 else x
-
-
-def resize_images(x: torch.Tensor, hw: tuple[int, int]) -> torch.Tensor:
-    """(n,C,H,W) float -> (n,C,h,w), bilinear with antialiasing, ``align_corners=False``."""
-    if tuple(x.shape[-2:]) == tuple(hw):
-        return x
-    return F.interpolate(x, size=hw, mode="bilinear", align_corners=False, antialias=True)
 
 
 def resize_depth(d: torch.Tensor, hw: tuple[int, int]) -> torch.Tensor:
@@ -562,7 +537,7 @@ def make_loader(
 def check_labels(cfg: Config) -> None:
     """Raise LabelsMissingError (one line, with the command that makes labels) when a stage of ``cfg``
     needs pseudo depth labels and some store of the split has none."""
-    needing = [s for s in cfg.stages() if cfg.label_depths(s)]
+    needing = [s for s in cfg.stages() if stage_spec(s).label_depths(cfg)]
     if not needing:
         return
     stores = open_split(cfg.shards, cfg.split, None if cfg.dataset == "auto" else cfg.dataset, cfg.sequences)

@@ -11,16 +11,15 @@ at the given example size. Each export is checked against the eager model on an 
 written atomically. A JSON metadata record (``selfodom.json`` extra file: kind, output, height, width,
 min/max depth, network config) travels inside the file; read it with :func:`torchscript_metadata`.
 Loading needs only torch (``torch.jit.load``), not selfodom; inside this wing every TorchScript file
-(exports, depth models under evaluation, ``pose.ts`` weights) is loaded by :func:`load_torchscript`.
+(exports, depth models under evaluation, ``pose.ts`` weights) is loaded by
+:func:`selfodom_model.runtime.torchscript.load_torchscript` (re-exported here with the metadata reader).
 """
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import json
 import warnings
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +28,13 @@ import torch.nn as nn
 
 from selfodom_model.atomic import atomic_write
 from selfodom_model.networks import DepthNet, PoseNet
+from selfodom_model.runtime.torchscript import (
+    META_FILE,
+    ExportError,
+    load_torchscript,
+    quiet_jit,
+    torchscript_metadata,
+)
 
 __all__ = [
     "export_depth_model",
@@ -38,12 +44,6 @@ __all__ = [
     "ExportError",
     "META_FILE",
 ]
-
-META_FILE = "selfodom.json"
-
-
-class ExportError(RuntimeError):
-    """A TorchScript export failed or its output differs from the eager model."""
 
 
 class _DepthOutput(nn.Module):
@@ -60,17 +60,8 @@ class _DepthOutput(nn.Module):
         return self.net(image)
 
 
-@contextlib.contextmanager
-def _quiet_jit() -> Iterator[None]:
-    """TorchScript is deprecated upstream (recent torch warns) but it is the team's fixed file format."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=r".*torch\.jit.*deprecated", category=DeprecationWarning)
-        warnings.filterwarnings("ignore", message=r".*TorchScript.*", category=DeprecationWarning)
-        yield
-
-
 def _compile(module: nn.Module, example: tuple[torch.Tensor, ...]) -> tuple[torch.jit.ScriptModule, str]:
-    with _quiet_jit():
+    with quiet_jit():
         try:
             return torch.jit.script(module), "script"
         except Exception as e:  # noqa: BLE001 - fall back to tracing at the example size
@@ -93,7 +84,7 @@ def _save_checked(
         )
 
     def write(tmp: Path) -> None:
-        with _quiet_jit():
+        with quiet_jit():
             torch.jit.save(ts, str(tmp), _extra_files={META_FILE: json.dumps(meta, sort_keys=True)})
 
     return atomic_write(path, write)
@@ -154,37 +145,3 @@ def export_pose_model(
         "compiled_with": how,
     }
     return _save_checked(ts, net, example, Path(path), meta)
-
-
-def load_torchscript(
-    path: str | Path,
-    device: str | torch.device = "cpu",
-    *,
-    extra_files: dict[str, str] | None = None,
-    error: type[Exception] = ExportError,
-    missing: str = "TorchScript file not found",
-    unreadable: str = "not a TorchScript file",
-) -> torch.jit.ScriptModule:
-    """Load a TorchScript file on ``device`` in eval mode, torch's deprecation warnings silenced.
-
-    ``extra_files`` (name -> "") is filled with the stored extra files (e.g. :data:`META_FILE`). A
-    missing or unreadable file raises ``error`` with a one-line message naming the file:
-    ``"<path>: <missing>"`` or ``"<path>: <unreadable> (<torch's reason>)"``."""
-    path = Path(path)
-    if not path.is_file():
-        raise error(f"{path}: {missing}")
-    try:
-        with _quiet_jit():
-            m = torch.jit.load(
-                str(path), map_location=device, _extra_files=extra_files if extra_files is not None else {}
-            )
-    except Exception as e:  # noqa: BLE001 - torch raises many types for a bad file
-        raise error(f"{path}: {unreadable} ({type(e).__name__}: {str(e)[:120]})") from e
-    return m.eval()
-
-
-def torchscript_metadata(path: str | Path) -> dict[str, Any]:
-    """The ``selfodom.json`` record stored by the exporters ({} for foreign TorchScript files)."""
-    extra = {META_FILE: ""}
-    load_torchscript(path, extra_files=extra)
-    return json.loads(extra[META_FILE]) if extra[META_FILE] else {}

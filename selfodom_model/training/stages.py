@@ -21,6 +21,7 @@ from selfodom_model.losses import forward_loss, refine_loss
 from .config import Config
 from .data import device_images
 from .errors import TrainError
+from .stage_specs import stage_spec
 
 __all__ = ["stage_loss", "translation_ratio", "steps_per_epoch"]
 
@@ -36,10 +37,12 @@ def stage_loss(
     return_images: bool = False,
 ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
     """The loss of one batch in ``stage``: networks on the augmented images (bf16 under ``autocast``),
-    losses in float32 on the un-augmented ones. coarse: forward loss with depths = ``pseudo_depth``;
-    fine / depth-pretrain: refine loss with DepthNet depths (or the labels: :meth:`Config.label_depths`).
+    losses in float32 on the un-augmented ones; the loss and the depths are the stage's
+    (:mod:`.stage_specs`): coarse: forward loss with depths = ``pseudo_depth``; fine / depth-pretrain:
+    refine loss with DepthNet depths (or the labels: :meth:`StageSpec.label_depths`).
     Returns (loss dict of
     :mod:`selfodom_model.losses` plus ``poses`` and ``depths``, the terms shown in logs)."""
+    spec = stage_spec(stage)
     dev = torch.device(device)
     nb = dev.type == "cuda"
     images, net_in = device_images(batch, dev, nb)
@@ -48,7 +51,7 @@ def stage_loss(
     B, n, C, H, W = images.shape
     with autocast if autocast is not None else contextlib.nullcontext():
         poses = posenet(net_in, imu)
-        if cfg.label_depths(stage):
+        if spec.label_depths(cfg):
             if "pseudo_depth" not in batch:
                 raise TrainError(f"the {stage} stage needs batches with pseudo_depth (labels)")
             depths = batch["pseudo_depth"].to(dev, non_blocking=nb)
@@ -58,7 +61,7 @@ def stage_loss(
             depths = depthnet(net_in.reshape(B * n, C, H, W)).reshape(B, n, 1, H, W)
     poses, depths = poses.float(), depths.float()
     kw = dict(lambda_pho=cfg.lambda_pho, lambda_gc=cfg.lambda_gc, return_images=return_images)
-    if stage == "coarse":
+    if spec.loss == "forward":
         L = forward_loss(images, depths, poses, K, **kw)
         terms = {"loss": L["total"], "pho": L["pho"], "gc": L["gc"], "valid": L["valid_frac"]}
     else:

@@ -60,6 +60,7 @@ from .distributed import (
 from .errors import TrainError, TrainingInterrupted
 from .imagenet import resolve_imagenet_weights
 from .runlog import MetricsLog, StopFlag
+from .stage_specs import StageSpec, stage_spec
 from .stage_start import auto_max_depth, init_depth_scale, metric_depth_median, search_forward_speed
 from .stages import stage_loss, translation_ratio
 from .validation import evaluation_indices, validate
@@ -106,7 +107,7 @@ def _to_vis(x: torch.Tensor) -> torch.Tensor:
 class _Stage:
     """What the steps of one stage share."""
 
-    name: str
+    spec: StageSpec
     opt: torch.optim.Optimizer
     pose_model: torch.nn.Module  # PoseNet, DDP-wrapped under torchrun
     depth_model: torch.nn.Module | None  # DepthNet (None in coarse: depths are the labels)
@@ -116,6 +117,10 @@ class _Stage:
     val: WindowDataset  # validation windows (held out, or training windows without augmentation)
     val_indices: np.ndarray  # the fixed windows of val evaluated by every diagnostic
     val_held_out: bool  # whether val is held out of training
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
 
 
 @dataclass
@@ -232,7 +237,7 @@ class Trainer:
         """Fix the resolution and dataset facts once (saved in config.yaml), open the run log. Returns the
         probe dataset (fine-stage windows) that they came from."""
         cfg = self.cfg
-        probe = self._dataset("fine")
+        probe = self._dataset(labels=False)
         cfg.height, cfg.width = probe.size
         self.imu_samples = int(probe[0]["imu"].shape[1]) if len(probe) else 11
         self.log = MetricsLog(self.run_dir, self.dist.main, cfg.tensorboard)
@@ -287,8 +292,9 @@ class Trainer:
         """Whether validation windows are held out of training (``val_sequences``, ``val_fraction``)."""
         return bool(self.cfg.val_sequences) or self.cfg.val_fraction > 0
 
-    def _dataset(self, stage: str, part: str | None = None) -> WindowDataset:
-        """The stage's training windows (``part`` None), or its ``val`` part (no augmentation, LIDAR)."""
+    def _dataset(self, labels: bool, part: str | None = None) -> WindowDataset:
+        """Training windows (``part`` None), or the ``val`` part (no augmentation, LIDAR); ``labels``:
+        with the pseudo depth labels (a stage whose depths are the labels)."""
         cfg = self.cfg
         size = (cfg.height, cfg.width) if cfg.height is not None and cfg.width is not None else None
         val = part == "val"
@@ -299,7 +305,7 @@ class Trainer:
             use_imu=cfg.use_imu,
             imu_frame=cfg.imu_frame,
             size=size,
-            with_labels=cfg.label_depths(stage),
+            with_labels=labels,
             with_lidar=val,
             augment=cfg.augment and not val,
             augment_prob=cfg.augment_prob,
@@ -332,12 +338,13 @@ class Trainer:
     # ----------------------------------------------------------------------------------------- stage
     def _run_stage(self, stage: str, ckpt: dict[str, Any] | None) -> Path | None:
         """Train ``stage`` from its start, or from ``ckpt`` (resume); checkpoint and export at its end."""
-        ds = self._dataset(stage)
+        spec = stage_spec(stage)
+        ds = self._dataset(spec.label_depths(self.cfg))
         if ckpt is None:
-            self._stage_init(stage, ds)
-        opt = self._make_optimizer(stage)
-        start_epoch, skip_batches = (0, 0) if ckpt is None else self._resume_stage(stage, ckpt, opt)
-        st = self._stage(stage, ds, opt)
+            self._stage_init(spec, ds)
+        opt = self._make_optimizer(spec)
+        start_epoch, skip_batches = (0, 0) if ckpt is None else self._resume_stage(spec, ckpt, opt)
+        st = self._stage(spec, ds, opt)
         path = None
         for epoch in range(start_epoch, st.n_epochs):
             path = self._run_epoch(st, epoch, skip_batches)
@@ -345,46 +352,46 @@ class Trainer:
         if stage not in self.stages_done:  # zero epochs requested (or all done before resume)
             self.stages_done.append(stage)
             path = self._save(stage, st.n_epochs, 0, opt)
-        self._export(stage)
+        self._export(spec)
         return path
 
-    def _stage_init(self, stage: str, ds: WindowDataset) -> None:
+    def _stage_init(self, spec: StageSpec, ds: WindowDataset) -> None:
         """Weights a stage starts from when it is not resumed (:mod:`.stage_start`)."""
         cfg = self.cfg
-        if stage == "fine" and "coarse" not in self.stages_done and not cfg.init_from:
-            src = self.run_dir / "coarse" / "export" / "pose.ts"
+        if spec.pose_from and spec.pose_from not in self.stages_done and not cfg.init_from:
+            src = self.run_dir / spec.pose_from / "export" / "pose.ts"
             if not src.is_file():
                 raise TrainError(
-                    f"{self.run_dir}: the fine stage starts from the coarse PoseNet; run "
-                    f"--stage coarse (or all) into this run folder first, or pass init_from=RUN"
+                    f"{self.run_dir}: the {spec.name} stage starts from the {spec.pose_from} PoseNet; run "
+                    f"--stage {spec.pose_from} (or all) into this run folder first, or pass init_from=RUN"
                 )
             load_strict(self.posenet, read_weights(src, "posenet"), f"{src}")
-        if stage == "fine" and cfg.label_depths(stage):
-            pass  # fine_depth_source=pseudo: no DepthNet to start
-        elif stage == "fine" and cfg.depth_init:
-            load_strict(self.depthnet, read_weights(cfg.depth_init, "depthnet"), f"{cfg.depth_init}")
-        elif stage == "fine":
-            self._fine_depth_start(ds)
-        if stage == "coarse" and cfg.coarse_t_init == "search" and not cfg.init_from:
-            self._coarse_speed_start(ds)
+        if spec.depth_start and not spec.label_depths(cfg):  # (labels: no DepthNet to start)
+            if cfg.depth_init:
+                load_strict(self.depthnet, read_weights(cfg.depth_init, "depthnet"), f"{cfg.depth_init}")
+            else:
+                self._fresh_depth_start(spec, ds)
+        if spec.pose_speed_start and cfg.coarse_t_init == "search" and not cfg.init_from:
+            self._pose_speed_start(spec, ds)
 
-    def _coarse_speed_start(self, ds: WindowDataset) -> None:
+    def _pose_speed_start(self, spec: StageSpec, ds: WindowDataset) -> None:
         """The PoseNet head's t_z bias = the forward speed the labels imply (``coarse_t_init=search``)."""
         info = search_forward_speed(ds, self.cfg, self.device)
         with torch.no_grad():
             self.posenet.head.bias[2] = info["t_z"]
-        self._log_init("coarse", "t_z bias from the labels' implied speed", info)
+        self._log_init(spec.name, "t_z bias from the labels' implied speed", info)
         ratio = info["implied_over_gt"]
         if math.isfinite(ratio) and abs(ratio - 1.0) > 0.1:
             logger.warning(
-                "coarse: the pseudo labels imply %.3f m/frame, %.0f %% of the shards' ground-truth speed "
+                "%s: the pseudo labels imply %.3f m/frame, %.0f %% of the shards' ground-truth speed "
                 "(%.3f): labels this far off in shape cap the metric scale (see selfodom-data report)",
+                spec.name,
                 abs(info["t_z"]),
                 100 * ratio,
                 info["gt_speed"],
             )
 
-    def _fine_depth_start(self, ds: WindowDataset) -> None:
+    def _fresh_depth_start(self, spec: StageSpec, ds: WindowDataset) -> None:
         """The fresh DepthNet's range (``fine_max_depth``) and metric scale (``fine_depth_init``)."""
         cfg = self.cfg
         if cfg.fine_max_depth != "paper":
@@ -396,17 +403,17 @@ class Trainer:
             else:
                 max_depth, info = float(cfg.fine_max_depth), {"max_depth": float(cfg.fine_max_depth)}
             self.depthnet.max_depth = max_depth
-            self._log_init("fine", "DepthNet max_depth", info)
+            self._log_init(spec.name, "DepthNet max_depth", info)
         if cfg.fine_depth_init == "labels":
             labelled = all(m.has_labels for m in ds.meta)
-            src = self._dataset("coarse") if labelled else self._dataset("fine", "all")
+            src = self._dataset(labels=True) if labelled else self._dataset(labels=False, part="all")
             if not labelled:
                 src.with_lidar = True
             d_star, key = metric_depth_median(src, seed=cfg.seed)
             idx = evaluation_indices(len(ds), 16)
             images = torch.stack([ds[int(i)]["image"][0] for i in idx]).to(self.device)
             scale: dict[str, Any] = {**init_depth_scale(self.depthnet, images, d_star), "from": key}
-            self._log_init("fine", "DepthNet scale from the data's median depth", scale)
+            self._log_init(spec.name, "DepthNet scale from the data's median depth", scale)
 
     @torch.no_grad()
     def _pose_speed(self, ds: WindowDataset, n: int = 16) -> float:
@@ -430,30 +437,34 @@ class Trainer:
         )
         self.log.write({"event": "init", "stage": stage, "step": self.step, "what": what, **info})
 
-    def _make_optimizer(self, stage: str) -> torch.optim.Optimizer:
-        """Adam over PoseNet (and DepthNet, unless the stage's depths are the labels), one parameter group
-        each, at the stage's learning rates (:meth:`Config.stage_lrs`)."""
+    def _make_optimizer(self, spec: StageSpec) -> torch.optim.Optimizer:
+        """Adam over the networks the stage trains (PoseNet, and DepthNet unless the stage's depths are the
+        labels), one parameter group each, at the stage's learning rates (:meth:`StageSpec.lrs`)."""
         cfg = self.cfg
-        lrs = cfg.stage_lrs(stage)
-        groups: list[dict[str, Any]] = [{"params": list(self.posenet.parameters()), "lr": lrs[0]}]
-        if not cfg.label_depths(stage):
-            groups.append({"params": list(self.depthnet.parameters()), "lr": lrs[1]})
+        lrs = spec.lrs(cfg)
+        nets = {"posenet": self.posenet, "depthnet": self.depthnet}
+        groups: list[dict[str, Any]] = [
+            {"params": list(nets[name].parameters()), "lr": lr}
+            for name, lr in zip(spec.trains(cfg), lrs, strict=True)
+        ]
         b1, b2 = cfg.betas
         return torch.optim.Adam(groups, lr=lrs[0], betas=(b1, b2), weight_decay=cfg.weight_decay)
 
-    def _resume_stage(self, stage: str, ckpt: dict[str, Any], opt: torch.optim.Optimizer) -> tuple[int, int]:
+    def _resume_stage(
+        self, spec: StageSpec, ckpt: dict[str, Any], opt: torch.optim.Optimizer
+    ) -> tuple[int, int]:
         """Optimiser and RNG state from ``ckpt``; returns (epoch, batches of that epoch already done)."""
         opt.load_state_dict(ckpt["optimizer"])
-        for g, lr in zip(opt.param_groups, self.cfg.stage_lrs(stage), strict=False):
+        for g, lr in zip(opt.param_groups, spec.lrs(self.cfg), strict=False):
             g["lr"] = lr  # the (possibly overridden) config decides the lr
         self._restore_rng(ckpt)
         return int(ckpt["epoch"]), int(ckpt.get("batch_in_epoch", 0))
 
-    def _stage(self, stage: str, ds: WindowDataset, opt: torch.optim.Optimizer) -> _Stage:
+    def _stage(self, spec: StageSpec, ds: WindowDataset, opt: torch.optim.Optimizer) -> _Stage:
         """Wrap the networks for the stage (train modes, DDP) and make its sampler and loader."""
         cfg = self.cfg
         pose_model = self._wrap(self.posenet)
-        labels = cfg.label_depths(stage)
+        labels = spec.label_depths(cfg)
         depth_model = None if labels else self._wrap(self.depthnet)
         self.posenet.train()
         self.depthnet.train(not labels)
@@ -468,21 +479,21 @@ class Trainer:
             pin_memory=self.device.type == "cuda",
             seed=cfg.seed * 100_003 + len(self.stages_done),
         )
-        val, held_out = self._validation_set(stage)
+        val, held_out = self._validation_set(labels)
         indices = evaluation_indices(len(val), cfg.val_windows)
         return _Stage(
-            stage, opt, pose_model, depth_model, sampler, loader, cfg.epochs(stage), val, indices, held_out
+            spec, opt, pose_model, depth_model, sampler, loader, spec.epochs(cfg), val, indices, held_out
         )
 
-    def _validation_set(self, stage: str) -> tuple[WindowDataset, bool]:
+    def _validation_set(self, labels: bool) -> tuple[WindowDataset, bool]:
         """The held-out windows, or (none configured, or none long enough) the training windows without
         augmentation, with a warning in the second case; and whether they are held out."""
         if self.held_out:
             try:
-                return self._dataset(stage, "val"), True
+                return self._dataset(labels, "val"), True
             except ShardError as e:
                 logger.warning("no validation windows (%s); the diagnostics use training windows", e)
-        ds = self._dataset(stage, "all")
+        ds = self._dataset(labels, "all")
         ds.augment, ds.with_lidar = False, True
         return ds, False
 
@@ -527,10 +538,11 @@ class Trainer:
 
     def _pose_warmup(self, st: _Stage, stage_step: int) -> None:
         """Fine: the PoseNet's lr is 0 for the first ``fine_pose_warmup`` steps of the stage (the DepthNet
-        learns the metric depth of the coarse poses first), then ``lr_fine``."""
-        if st.name == "fine" and self.cfg.fine_pose_warmup > 0 and not self.cfg.label_depths("fine"):
-            on = stage_step >= self.cfg.fine_pose_warmup
-            st.opt.param_groups[0]["lr"] = self.cfg.stage_lrs("fine")[0] if on else 0.0
+        learns the metric depth of the coarse poses first), then ``lr_fine`` (:meth:`StageSpec.pose_warmup`).
+        """
+        warmup = st.spec.pose_warmup(self.cfg)
+        if warmup > 0:
+            st.opt.param_groups[0]["lr"] = st.spec.lr(self.cfg) if stage_step >= warmup else 0.0
 
     def _progress_bar(self, st: _Stage, epoch: int, total: int, done: int) -> Any:
         if not (self.dist.main and self.cfg.progress):
@@ -569,7 +581,7 @@ class Trainer:
         self.summary[st.name] = last
         if epoch + 1 == st.n_epochs:
             self.stages_done.append(st.name)
-            if st.name == "coarse" and "ratio" in val:
+            if st.spec.scale_reference and "ratio" in val:
                 self.val_ref = float(val["ratio"])
         improved = self.best.get("stage") != st.name or val["loss"] < self.best["loss"]
         if improved:
@@ -581,7 +593,7 @@ class Trainer:
     def _validate(self, st: _Stage, epoch: int) -> dict[str, Any]:
         """Diagnostics on the validation windows (:mod:`.validation`), a ``val`` line in metrics.jsonl and
         TensorBoard, and the warning when ``fine`` drifts from coarse's metric scale."""
-        depth = None if self.cfg.label_depths(st.name) else self.depthnet
+        depth = None if st.spec.label_depths(self.cfg) else self.depthnet
         val = validate(st.name, st.val, st.val_indices, self.posenet, depth, self.cfg, self.device)
         self.log.write(
             {
@@ -593,13 +605,13 @@ class Trainer:
                 **val,
             }
         )
-        if st.name == "fine" and self.val_ref and "ratio" in val:
+        if st.spec.drift_check and self.val_ref and "ratio" in val:
             drift = val["ratio"] / self.val_ref - 1.0
             if abs(drift) > self.cfg.fine_drift_warn:
                 msg = (
-                    f"fine step {self.step}: validation translation ratio {val['ratio']:.3f} is {drift:+.1%} "
-                    f"from the coarse stage's {self.val_ref:.3f} (more than fine_drift_warn="
-                    f"{self.cfg.fine_drift_warn:g}): the fine stage is losing the metric scale"
+                    f"{st.name} step {self.step}: validation translation ratio {val['ratio']:.3f} is "
+                    f"{drift:+.1%} from the coarse stage's {self.val_ref:.3f} (more than fine_drift_warn="
+                    f"{self.cfg.fine_drift_warn:g}): the {st.name} stage is losing the metric scale"
                 )
                 logger.warning(msg)
                 self.log.write({"event": "warning", "stage": st.name, "step": self.step, "message": msg})
@@ -705,30 +717,43 @@ class Trainer:
 
     def _export_if_missing(self, stage: str, resume_ckpt: dict[str, Any] | None) -> None:
         """A resumed run interrupted between the stage's last checkpoint and its export."""
+        spec = stage_spec(stage)
+        d = self.run_dir / stage / "export"
         if (
             resume_ckpt is not None
             and resume_ckpt["stage"] == stage
             and self.cfg.export
-            and not (self.run_dir / stage / "export" / "pose.ts").is_file()
+            and not all((d / f"{kind}.ts").is_file() for kind in spec.exports)
         ):
-            self._export(stage)
+            self._export(spec)
 
-    def _export(self, stage: str) -> None:
-        """``RUN/<stage>/export/{depth,pose}.ts`` and their copies in ``RUN/export/`` (rank 0)."""
-        if not self.cfg.export:
+    def _export(self, spec: StageSpec) -> None:
+        """``RUN/<stage>/export/{depth,pose}.ts`` (the stage's :attr:`StageSpec.exports`) and their copies
+        in ``RUN/export/`` (rank 0)."""
+        cfg = self.cfg
+        if not cfg.export:
             return
         if self.dist.main:
             from .export import export_depth_model, export_pose_model
 
-            H, W = self.cfg.height, self.cfg.width
+            H, W = cfg.height, cfg.width
             if H is None or W is None:  # pragma: no cover - fixed by _open_run
                 raise TrainError("the training resolution is not known")
-            d = self.run_dir / stage / "export"
-            depth = export_depth_model(self.depthnet, d / "depth.ts", H, W)
-            pose = export_pose_model(
-                self.posenet, d / "pose.ts", H, W, window=self.cfg.window, imu_samples=self.imu_samples
-            )
-            for src in (depth, pose):
+            d = self.run_dir / spec.name / "export"
+            written: dict[str, Path] = {}
+            for kind in spec.exports:
+                if kind == "depth":
+                    written[kind] = export_depth_model(self.depthnet, d / "depth.ts", H, W)
+                else:
+                    written[kind] = export_pose_model(
+                        self.posenet,
+                        d / "pose.ts",
+                        H,
+                        W,
+                        window=self.cfg.window,
+                        imu_samples=self.imu_samples,
+                    )
+                src = written[kind]
                 atomic_write(self.run_dir / "export" / src.name, functools.partial(shutil.copyfile, src))
-            self.exports[stage] = {"depth": depth, "pose": pose}
+            self.exports[spec.name] = written
         barrier(self.dist)

@@ -24,6 +24,7 @@ from torch.utils.data import default_collate
 
 from .config import Config
 from .data import WindowDataset
+from .stage_specs import stage_spec
 from .stages import stage_loss
 
 __all__ = ["evaluation_indices", "validate"]
@@ -69,7 +70,7 @@ def validate(
         for b0 in range(0, len(indices), cfg.batch_size):
             batch = default_collate([ds[int(i)] for i in indices[b0 : b0 + cfg.batch_size]])
             L, _ = stage_loss(
-                stage, batch, posenet, None if cfg.label_depths(stage) else depthnet, cfg, device
+                stage, batch, posenet, None if stage_spec(stage).label_depths(cfg) else depthnet, cfg, device
             )
             gt = batch["gt_rel_pose"].to(device)[..., :3, 3].norm(dim=-1)
             tp = L["poses"][..., :3].norm(dim=-1)
