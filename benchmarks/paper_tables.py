@@ -116,9 +116,17 @@ def make_data(out: Path, quick: bool) -> tuple[Path, Path]:
     return raw, shards
 
 
+#: The pose LSTM's hidden size of the rows (the paper: 1024). On 2 CPU cores the 2x1024 bidirectional LSTM
+#: and its Adam state cost 0.55 s of a 1.23 s coarse step (0.68 s at 128, measured): the rows use 128; the
+#: pretrain (the pipeline's label model and Ours2) was trained at the paper's 1024.
+POSE_HIDDEN = 128
+PRETRAIN_POSE_HIDDEN = 1024
+
+
 def common_config(budget: Budget) -> dict[str, Any]:
     return dict(
         window=3,
+        pose_hidden=POSE_HIDDEN,
         batch_size=budget.batch,
         epoch_size=budget.batch * budget.eval_every,  # one epoch = one evaluation interval
         workers=0,
@@ -177,7 +185,8 @@ def pretrain(out: Path, shards: Path, budget: Budget) -> Path:
     run = out / "run_pretrain"
     if not (run / "export" / "depth.ts").exists():
         log("depth-pretrain")
-        cfg = Config(shards=str(shards), out=str(run), stage="depth-pretrain", **common_config(budget))
+        kw = {**common_config(budget), "pose_hidden": PRETRAIN_POSE_HIDDEN}
+        cfg = Config(shards=str(shards), out=str(run), stage="depth-pretrain", **kw)
         sec = train_stage(cfg, budget.pretrain, budget, None, shards, "pretrain")
         (run / "time.json").write_text(json.dumps({"depth-pretrain": sec}))
     return run
@@ -223,8 +232,11 @@ def label_quality(shards: Path, cfg: Any) -> dict[str, Any]:
     }
 
 
-def run_row(spec: RunSpec, out: Path, shards: Path, budget: Budget) -> dict[str, Any]:
-    """Train ``spec`` (coarse then fine, or fine from ``spec.start``'s coarse) and score both stages."""
+def run_row(
+    spec: RunSpec, out: Path, shards: Path, budget: Budget, phase: str = "all"
+) -> dict[str, Any] | None:
+    """Train ``spec`` (coarse then fine, or fine from ``spec.start``'s coarse) and score both stages;
+    ``phase="coarse"``: only its coarse stage (no scores yet; returns None)."""
     from selfodom_model.training import Config
 
     res_file = out / "results" / f"{spec.name}.json"
@@ -237,7 +249,7 @@ def run_row(spec: RunSpec, out: Path, shards: Path, budget: Budget) -> dict[str,
     kw = {**common_config(budget), **spec.overrides}
     stages = ["fine"] if spec.start else ["coarse", "fine"]
     for stage in stages:
-        if (run / stage / "export" / "pose.ts").exists():
+        if (run / stage / "export" / "pose.ts").exists() or (phase == "coarse" and stage == "fine"):
             continue
         extra: dict[str, Any] = {}
         if spec.start:
@@ -247,6 +259,8 @@ def run_row(spec: RunSpec, out: Path, shards: Path, budget: Budget) -> dict[str,
         sec = train_stage(cfg, getattr(budget, stage), budget, curve_file, shards, spec.name)
         times[stage] = times.get(stage, 0.0) + sec
         time_file.write_text(json.dumps(times))
+    if phase == "coarse":
+        return None
     result: dict[str, Any] = {"spec": dataclasses.asdict(spec), "times_s": times, "stages": {}}
     for stage in stages:
         pose = run / stage / "export" / "pose.ts"
@@ -269,6 +283,12 @@ def main() -> None:
     ap.add_argument("--rows", default=",".join(r.name for r in RUNS), help="runs to train (comma list)")
     ap.add_argument("--quick", action="store_true", help="tiny drives and steps: plumbing only")
     ap.add_argument("--report-only", action="store_true", help="tables and figures from what is done")
+    ap.add_argument(
+        "--phase",
+        choices=("coarse", "all"),
+        default="all",
+        help="coarse: every row's coarse stage first (the fine stages wait for a fine-stage choice on dev)",
+    )
     ap.add_argument("--pretrain-steps", type=int)
     ap.add_argument("--coarse-steps", type=int)
     ap.add_argument("--fine-steps", type=int)
@@ -287,13 +307,13 @@ def main() -> None:
         sys.exit(f"unknown rows {unknown}; choose from {', '.join(RUN_BY_NAME)}")
     (out / "budget.json").write_text(json.dumps(dataclasses.asdict(budget)))
     if not args.report_only:
-        collect(out, rows, budget, args.quick)
+        collect(out, rows, budget, args.quick, args.phase)
     import science_report
 
     science_report.write_report(out, [r.name for r in RUNS])
 
 
-def collect(out: Path, rows: list[str], budget: Budget, quick: bool) -> None:
+def collect(out: Path, rows: list[str], budget: Budget, quick: bool, phase: str = "all") -> None:
     from selfodom_model.training import Config
 
     t0 = time.perf_counter()
@@ -335,7 +355,9 @@ def collect(out: Path, rows: list[str], budget: Budget, quick: bool) -> None:
         ):
             log(f"{spec.name}: needs {spec.start}'s coarse stage: not run")
             continue
-        run_row(spec, out, shards[spec.labels], budget)
+        if phase == "coarse" and spec.start:
+            continue
+        run_row(spec, out, shards[spec.labels], budget, phase)
 
 
 if __name__ == "__main__":

@@ -87,7 +87,9 @@ class Config:
     fine_max_depth: str = "auto"  # auto: 2 f t (points beyond move < 0.5 px) | paper: max_depth | metres
     fine_depth_source: str = "network"  # network: DepthNet from scratch (paper's Ours) | pseudo: the
     # depths stay the pseudo labels, PoseNet only (paper's Ours1, the ablation without DepthNet)
-    paper_recipe: bool = False  # true: the paper's values of the six keys above
+    fine_scale_anchor: str = "none"  # none | depth | pose: a scale-only term in fine (docs/science.md)
+    fine_anchor_weight: float = 0.1  # its weight (the refine loss is blind to a common scale of D and t)
+    paper_recipe: bool = False  # true: the paper's values of the seven keys above
     betas: list[float] = field(default_factory=lambda: [0.9, 0.999])  # Adam
     weight_decay: float = 0.0
     grad_clip: float = 0.0  # max gradient norm; 0 = off
@@ -164,10 +166,15 @@ class Config:
         if self.paper_recipe:  # the paper's settings of what the toolkit changed (docs/training.md)
             self.lr_fine, self.lr_fine_depth, self.fine_pose_warmup = 1e-5, None, 0
             self.coarse_t_init, self.fine_depth_init, self.fine_max_depth = "paper", "paper", "paper"
+            self.fine_scale_anchor = "none"
         if self.coarse_t_init not in ("search", "paper"):
             bad("coarse_t_init", "must be search or paper")
         if self.fine_depth_source not in ("network", "pseudo"):
             bad("fine_depth_source", "must be network or pseudo")
+        if self.fine_scale_anchor not in ("none", "depth", "pose"):
+            bad("fine_scale_anchor", "must be none, depth or pose")
+        if self.fine_anchor_weight < 0:
+            bad("fine_anchor_weight", "must be >= 0")
         if self.fine_depth_init not in ("labels", "paper"):
             bad("fine_depth_init", "must be labels or paper")
         if self.fine_max_depth not in ("auto", "paper"):

@@ -537,7 +537,7 @@ def make_loader(
 def check_labels(cfg: Config) -> None:
     """Raise LabelsMissingError (one line, with the command that makes labels) when a stage of ``cfg``
     needs pseudo depth labels and some store of the split has none."""
-    needing = [s for s in cfg.stages() if stage_spec(s).label_depths(cfg)]
+    needing = [s for s in cfg.stages() if stage_spec(s).needs_labels(cfg)]
     if not needing:
         return
     stores = open_split(cfg.shards, cfg.split, None if cfg.dataset == "auto" else cfg.dataset, cfg.sequences)

@@ -40,6 +40,7 @@ class StageSpec:
     pose_warmup_key: str | None = None  # steps at the stage's start with the PoseNet's lr at 0
     scale_reference: bool = False  # its last validation ratio is what later stages' drift is measured by
     drift_check: bool = False  # warn when its validation ratio leaves the reference (fine_drift_warn)
+    anchor_key: str | None = None  # a scale-only loss term: none | depth | pose (fine_scale_anchor)
     exports: tuple[str, ...] = ("depth", "pose")  # RUN/<stage>/export/{depth,pose}.ts at its end
 
     def label_depths(self, cfg: Any) -> bool:
@@ -64,6 +65,19 @@ class StageSpec:
             return [pose]
         depth = getattr(cfg, self.lr_keys[1]) if self.lr_keys[1] else None
         return [pose, pose if depth is None else float(depth)]
+
+    def anchor(self, cfg: Any) -> str:
+        """The stage's scale anchor: ``none``, ``depth`` (the DepthNet's log scale against the pseudo
+        labels' on the LIDAR pixels) or ``pose`` (the translation's log scale against the frozen PoseNet it
+        started from). ``none`` when the depths are the labels (their scale is fixed already) or the
+        weight is 0."""
+        if self.anchor_key is None or self.label_depths(cfg) or float(cfg.fine_anchor_weight) <= 0:
+            return "none"
+        return str(getattr(cfg, self.anchor_key))
+
+    def needs_labels(self, cfg: Any) -> bool:
+        """Whether the stage's batches carry the pseudo labels (its depths, or the depth anchor)."""
+        return self.label_depths(cfg) or self.anchor(cfg) == "depth"
 
     def epochs(self, cfg: Any) -> int:
         return int(getattr(cfg, self.epochs_key))
@@ -97,6 +111,7 @@ STAGE_SPECS: dict[str, StageSpec] = {
             depth_start=True,
             pose_warmup_key="fine_pose_warmup",
             drift_check=True,
+            anchor_key="fine_scale_anchor",
         ),
         StageSpec(
             name="depth-pretrain",

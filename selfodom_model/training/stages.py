@@ -16,7 +16,7 @@ from typing import Any
 
 import torch
 
-from selfodom_model.losses import forward_loss, refine_loss
+from selfodom_model.losses import depth_scale_anchor, forward_loss, pose_scale_anchor, refine_loss
 
 from .config import Config
 from .data import device_images
@@ -35,13 +35,20 @@ def stage_loss(
     device: torch.device | str = "cpu",
     autocast: Any = None,
     return_images: bool = False,
+    reference: torch.nn.Module | None = None,
+    with_anchor: bool = True,
 ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
     """The loss of one batch in ``stage``: networks on the augmented images (bf16 under ``autocast``),
     losses in float32 on the un-augmented ones; the loss and the depths are the stage's
     (:mod:`.stage_specs`): coarse: forward loss with depths = ``pseudo_depth``; fine / depth-pretrain:
     refine loss with DepthNet depths (or the labels: :meth:`StageSpec.label_depths`).
-    Returns (loss dict of
-    :mod:`selfodom_model.losses` plus ``poses`` and ``depths``, the terms shown in logs)."""
+    With a scale anchor (:meth:`StageSpec.anchor`) ``fine_anchor_weight`` times
+    :func:`~selfodom_model.losses.depth_scale_anchor` (against ``pseudo_depth`` on the pixels with
+    ``lidar_depth``) or :func:`~selfodom_model.losses.pose_scale_anchor` (against the frozen
+    ``reference`` PoseNet) is added to the total (term ``anchor``; not with ``with_anchor=False``: the
+    validation loss is the stage's photometric objective alone, comparable with and without an anchor).
+    Returns (loss dict of :mod:`selfodom_model.losses` plus ``poses`` and ``depths``, the terms shown in
+    logs)."""
     spec = stage_spec(stage)
     dev = torch.device(device)
     nb = dev.type == "cuda"
@@ -78,6 +85,26 @@ def stage_loss(
             "valid": L["valid_frac_fwd"],
             "valid_bwd": L["valid_frac_bwd"],
         }
+    anchor = spec.anchor(cfg) if with_anchor else "none"
+    if anchor == "depth":
+        if "pseudo_depth" not in batch or "lidar_depth" not in batch:
+            raise TrainError(
+                f"fine_scale_anchor=depth needs batches with pseudo_depth and lidar_depth ({stage})"
+            )
+        lidar = batch["lidar_depth"].to(dev, non_blocking=nb)
+        ref_depth = batch["pseudo_depth"].to(dev, non_blocking=nb) * (lidar > 0)
+        a = depth_scale_anchor(depths, ref_depth)
+    elif anchor == "pose":
+        if reference is None:
+            raise TrainError(f"fine_scale_anchor=pose needs the reference PoseNet ({stage})")
+        with torch.no_grad(), autocast if autocast is not None else contextlib.nullcontext():
+            ref_poses = reference(net_in, imu)
+        a = pose_scale_anchor(poses, ref_poses.float())
+    if anchor != "none":
+        L = dict(L)
+        L["total"] = L["total"] + float(cfg.fine_anchor_weight) * a
+        terms["loss"] = L["total"]
+        terms["anchor"] = a.detach()
     L = dict(L)
     L["poses"], L["depths"] = poses, depths
     if return_images:

@@ -162,6 +162,7 @@ class Trainer:
         self.imu_samples = 11
         self.best: dict[str, Any] = {}  # stage, loss, epoch, step of RUN/checkpoints/best.pt
         self.val_ref: float | None = None  # coarse's last validation ratio (fine's drift reference)
+        self.pose_ref: PoseNet | None = None  # frozen PoseNet of fine_scale_anchor=pose
 
     # ------------------------------------------------------------------------------------------- run
     def run(self) -> RunResult:
@@ -292,9 +293,10 @@ class Trainer:
         """Whether validation windows are held out of training (``val_sequences``, ``val_fraction``)."""
         return bool(self.cfg.val_sequences) or self.cfg.val_fraction > 0
 
-    def _dataset(self, labels: bool, part: str | None = None) -> WindowDataset:
+    def _dataset(self, labels: bool, part: str | None = None, lidar: bool = False) -> WindowDataset:
         """Training windows (``part`` None), or the ``val`` part (no augmentation, LIDAR); ``labels``:
-        with the pseudo depth labels (a stage whose depths are the labels)."""
+        with the pseudo depth labels (a stage whose depths are the labels, or the depth anchor);
+        ``lidar``: training windows with the LIDAR depth too (the depth anchor's pixels)."""
         cfg = self.cfg
         size = (cfg.height, cfg.width) if cfg.height is not None and cfg.width is not None else None
         val = part == "val"
@@ -306,7 +308,7 @@ class Trainer:
             imu_frame=cfg.imu_frame,
             size=size,
             with_labels=labels,
-            with_lidar=val,
+            with_lidar=val or lidar,
             augment=cfg.augment and not val,
             augment_prob=cfg.augment_prob,
             brightness=cfg.brightness,
@@ -339,11 +341,12 @@ class Trainer:
     def _run_stage(self, stage: str, ckpt: dict[str, Any] | None) -> Path | None:
         """Train ``stage`` from its start, or from ``ckpt`` (resume); checkpoint and export at its end."""
         spec = stage_spec(stage)
-        ds = self._dataset(spec.label_depths(self.cfg))
+        ds = self._dataset(spec.needs_labels(self.cfg), lidar=spec.anchor(self.cfg) == "depth")
         if ckpt is None:
             self._stage_init(spec, ds)
         opt = self._make_optimizer(spec)
         start_epoch, skip_batches = (0, 0) if ckpt is None else self._resume_stage(spec, ckpt, opt)
+        self.pose_ref = self._reference_posenet(spec) if spec.anchor(self.cfg) == "pose" else None
         st = self._stage(spec, ds, opt)
         path = None
         for epoch in range(start_epoch, st.n_epochs):
@@ -354,6 +357,26 @@ class Trainer:
             path = self._save(stage, st.n_epochs, 0, opt)
         self._export(spec)
         return path
+
+    def _reference_posenet(self, spec: StageSpec) -> PoseNet:
+        """The frozen PoseNet the pose anchor compares with: the one this stage started from
+        (``init_from``, else ``RUN/<pose_from>/export/pose.ts``), also when the stage is resumed."""
+        cfg = self.cfg
+        src = cfg.init_from or (
+            str(self.run_dir / spec.pose_from / "export" / "pose.ts") if spec.pose_from else ""
+        )
+        if not src or not Path(src).exists():
+            raise TrainError(
+                f"fine_scale_anchor=pose: no PoseNet to anchor to ({src or 'no init_from'}); "
+                "run the coarse stage into this run folder first, or pass init_from=RUN"
+            )
+        with torch.random.fork_rng(devices=[]):  # building draws initial weights: keep the run's RNG stream
+            ref = build_posenet(cfg).to(self.device)
+        load_strict(ref, read_weights(src, "posenet"), f"{src} (reference PoseNet)")
+        ref.eval()
+        for p in ref.parameters():
+            p.requires_grad_(False)
+        return ref
 
     def _stage_init(self, spec: StageSpec, ds: WindowDataset) -> None:
         """Weights a stage starts from when it is not resumed (:mod:`.stage_start`)."""
@@ -509,7 +532,7 @@ class Trainer:
         bar = self._progress_bar(st, epoch, n_batches, done)
         for batch in st.loader:
             self._pose_warmup(st, epoch * n_batches + done)
-            terms = self._train_step(st.name, batch, st.pose_model, st.depth_model, st.opt)
+            terms = self._train_step(st.name, batch, st.pose_model, st.depth_model, st.opt, self.pose_ref)
             self.step += 1
             done += 1
             n_windows = int(batch["image"].shape[0]) * self.dist.world
@@ -645,6 +668,7 @@ class Trainer:
         pose_model: torch.nn.Module,
         depth_model: torch.nn.Module | None,
         opt: torch.optim.Optimizer,
+        reference: torch.nn.Module | None = None,
     ) -> dict[str, float]:
         cfg = self.cfg
         want_images = (
@@ -659,6 +683,7 @@ class Trainer:
             self.device,
             autocast=self._autocast(),
             return_images=want_images,
+            reference=reference,
         )
         if not torch.isfinite(L["total"]):
             raise TrainError(f"{stage} step {self.step + 1}: loss is {float(L['total'])} (not finite)")

@@ -70,7 +70,13 @@ def validate(
         for b0 in range(0, len(indices), cfg.batch_size):
             batch = default_collate([ds[int(i)] for i in indices[b0 : b0 + cfg.batch_size]])
             L, _ = stage_loss(
-                stage, batch, posenet, None if stage_spec(stage).label_depths(cfg) else depthnet, cfg, device
+                stage,
+                batch,
+                posenet,
+                None if stage_spec(stage).label_depths(cfg) else depthnet,
+                cfg,
+                device,
+                with_anchor=False,
             )
             gt = batch["gt_rel_pose"].to(device)[..., :3, 3].norm(dim=-1)
             tp = L["poses"][..., :3].norm(dim=-1)
