@@ -24,15 +24,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import paper_tables as pt  # noqa: E402
 import science_eval as ev  # noqa: E402
 
+_PAPER_LR = {"lr_fine": 1e-5, "fine_pose_warmup": 0}
 VARIANTS: dict[str, dict[str, Any]] = {
-    "paper_lr": {"lr_fine": 1e-5, "fine_pose_warmup": 0, "fine_scale_anchor": "none"},
-    "depth_anchor": {"lr_fine": 1e-5, "fine_pose_warmup": 0, "fine_scale_anchor": "depth"},
-    "pose_anchor": {"lr_fine": 1e-5, "fine_pose_warmup": 0, "fine_scale_anchor": "pose"},
+    "paper_lr": {**_PAPER_LR, "fine_scale_anchor": "none"},
+    "depth_anchor": {**_PAPER_LR, "fine_scale_anchor": "depth", "fine_anchor_weight": 0.1},
+    "depth_anchor_w1": {**_PAPER_LR, "fine_scale_anchor": "depth", "fine_anchor_weight": 1.0},
+    "pose_anchor": {**_PAPER_LR, "fine_scale_anchor": "pose", "fine_anchor_weight": 0.1},
     "old_default": {"lr_fine": 1e-6, "fine_pose_warmup": 64, "fine_scale_anchor": "none"},
 }
 
 
-def run_variant(name: str, out: Path, budget: pt.Budget, steps: int, weight: float) -> dict[str, Any]:
+def run_variant(name: str, out: Path, budget: pt.Budget, steps: int) -> dict[str, Any]:
     from selfodom_model.training import Config
 
     res_file = out / "fine_stage" / f"{name}.json"
@@ -43,7 +45,7 @@ def run_variant(name: str, out: Path, budget: pt.Budget, steps: int, weight: flo
     if not start.exists():
         sys.exit(f"{start}: run paper_tables.py --out {out} --rows vio --phase coarse first")
     run = out / "fine_stage" / "runs" / name
-    kw = {**pt.common_config(budget), **VARIANTS[name], "fine_anchor_weight": weight}
+    kw = {**pt.common_config(budget), **VARIANTS[name]}
     cfg = Config(shards=str(shards), out=str(run), stage="fine", init_from=str(start), **kw)
     pt.log(f"fine variant {name}: {steps} steps")
     curve_file = out / "fine_stage" / f"{name}.curve.json"
@@ -52,7 +54,7 @@ def run_variant(name: str, out: Path, budget: pt.Budget, steps: int, weight: flo
         (run / "time.json").write_text(json.dumps({"fine": sec}))
     result = {
         "variant": name,
-        "overrides": {**VARIANTS[name], "fine_anchor_weight": weight},
+        "overrides": VARIANTS[name],
         "steps": steps,
         "coarse": {s: ev.score_pose_file(start, shards, s) for s in pt.SPLITS},
         "fine": {s: ev.score_pose_file(run / "fine" / "export" / "pose.ts", shards, s) for s in pt.SPLITS},
@@ -129,7 +131,6 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("/tmp/selfodom_paper_tables"))
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--steps", type=int, default=4000)
-    ap.add_argument("--weight", type=float, default=0.1, help="fine_anchor_weight of the anchored variants")
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args()
     budget = pt.Budget()
@@ -141,7 +142,7 @@ def main() -> None:
             if f.exists():
                 results[n] = json.loads(f.read_text())
             continue
-        results[n] = run_variant(n, args.out, dataclasses.replace(budget), args.steps, args.weight)
+        results[n] = run_variant(n, args.out, dataclasses.replace(budget), args.steps)
     for split in ("dev", "report"):
         print(f"\n## {split}\n\n{table(results, split)}")
         print(f"![fine stage]({plot(args.out, results, split).name})")
