@@ -57,6 +57,7 @@ def main(
     configure_logging(verbose, quiet)
     from selfodom_data.shards import ShardError
 
+    from .networks.resnet import ImageNetWeightsError
     from .training import (
         CheckpointError,
         Config,
@@ -107,7 +108,7 @@ def main(
     except TrainingInterrupted as e:
         typer.secho(str(e), fg=typer.colors.YELLOW, err=True)
         raise typer.Exit(130) from None
-    except (ConfigError, ShardError, TrainError, CheckpointError) as e:
+    except (ConfigError, ShardError, TrainError, CheckpointError, ImageNetWeightsError) as e:
         _fail(str(e))
     else:
         import os

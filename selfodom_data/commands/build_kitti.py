@@ -104,5 +104,18 @@ def build_kitti_cmd(
             )
     except (KittiInputError, BuildError, ShardError, FileExistsError) as e:
         print_allowed_leakage(caught)
-        fail(str(e))
+        fail(str(e) + (_drive_hint(raw_root) if not sequence and not drive else ""))
     print_allowed_leakage(caught)
+
+
+def _drive_hint(raw_root: Path) -> str:
+    """For a build of the manifest's sequences that failed: the raw drives here that could be built."""
+    from selfodom_data.datasets.kitti.reader import complete_drives
+
+    names = complete_drives(raw_root)
+    if not names:
+        return ""
+    return (
+        f" (raw drives here with calibration and images: {', '.join(names)}; "
+        f"build one with --drive {names[-1]})"
+    )

@@ -19,25 +19,42 @@ def synth_kitti(
     seed: int = typer.Option(0, "--seed", help="World / trajectory / jitter seed."),
     gap: bool = typer.Option(False, "--gap/--no-gap", help="Cut a 0.25 s hole into the 100 Hz extract OXTS."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace drives that already exist."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar (per frame)."),
 ) -> None:
-    """Render synthetic drives in the exact KITTI raw layout (sync + extract OXTS) from an open3d world."""
-    from selfodom_data.synth.kitti import SynthKittiError, drive_names, write_kitti_raw
+    """Render synthetic drives in the exact KITTI raw layout (sync + extract OXTS) from an open3d world.
+
+    A rerun with the same options skips the drives already written (and says so)."""
+    from selfodom_data.synth.kitti import (
+        SynthKittiError,
+        drive_names,
+        drives_already_written,
+        synth_params,
+        write_kitti_raw,
+    )
 
     if drives < 1 or drives > 999:
         fail(f"--drives must be between 1 and 999, got {drives}")
+    names = drive_names(drives)
     try:
+        params = synth_params(frames, width, height, seed, gap)
+        skipped = set() if overwrite else drives_already_written(out, names, params)
         paths = write_kitti_raw(
             out,
-            drives=drive_names(drives),
+            drives=names,
             n_frames=frames,
             width=width,
             height=height,
             seed=seed,
             gap=gap,
             overwrite=overwrite,
-            progress=True,
+            progress=progress,
         )
     except SynthKittiError as e:
         fail(str(e))
     for p in paths:
-        typer.echo(f"wrote {p}  (truth: {out / 'synth_truth' / (p.name[:-5] + '.npz')})")
+        drive = p.name[: -len("_sync")]
+        truth = out / "synth_truth" / f"{drive}.npz"
+        if drive in skipped:
+            typer.echo(f"skipped {p}: already written with these options (--overwrite rewrites it)")
+        else:
+            typer.echo(f"wrote {p}  (truth: {truth})")

@@ -20,7 +20,15 @@ so the trainer can use it.
 """
 
 from .files import atomic_write_text
-from .index import IndexEntry, open_stores, read_index, rebuild_index, select_stores
+from .index import (
+    IndexEntry,
+    match_sequences,
+    open_stores,
+    read_index,
+    rebuild_index,
+    select_stores,
+    sequence_name_matches,
+)
 from .labels import clean_label_partials, create_label_arrays, label_writer
 from .leakage import LeakageError, LeakageWarning, Overlap, RawUse, check_split_leakage, find_overlaps
 from .reader import ShardStore, lidar_return_counts, lidar_returns
@@ -69,11 +77,13 @@ __all__ = [
     "label_writer",
     "lidar_return_counts",
     "lidar_returns",
+    "match_sequences",
     "open_stores",
     "read_index",
     "rebuild_index",
     "remove_partials",
     "select_stores",
+    "sequence_name_matches",
     "store_path",
     "toolkit_version",
 ]

@@ -84,21 +84,58 @@ def read_index(root: str | Path) -> list[IndexEntry]:
         raise ShardError(f"{p}: not a selfodom shard index ({e})") from e
 
 
+def sequence_name_matches(dataset: str, sequence: str, name: str) -> int:
+    """How a user's ``name`` names the store ``dataset/sequence``: 2 exactly (``sequence`` or
+    ``dataset/sequence``), 1 by the end of the id after an underscore (``0052`` or ``kitti/0052`` for
+    ``2011_09_26_drive_0052``), 0 not at all."""
+    ds, _, short = name.rpartition("/")
+    if ds and ds != dataset:
+        return 0
+    if short == sequence:
+        return 2
+    return 1 if short and sequence.endswith("_" + short) else 0
+
+
+def match_sequences(
+    stores: Sequence[tuple[str, str]], names: Sequence[str]
+) -> tuple[set[int], list[str], dict[str, list[str]]]:
+    """Which of ``stores`` ((dataset, sequence) pairs) the ``names`` select: the indices, the names that
+    match none, and the names that match several stores only by their ends (ambiguous). An exact match
+    wins over matches by the end of the id."""
+    chosen: set[int] = set()
+    unknown: list[str] = []
+    ambiguous: dict[str, list[str]] = {}
+    for name in names:
+        score = [sequence_name_matches(d, s, name) for d, s in stores]
+        best = max(score, default=0)
+        hits = [k for k, v in enumerate(score) if v == best and best > 0]
+        if not hits:
+            unknown.append(name)
+        elif best == 1 and len(hits) > 1:
+            ambiguous[name] = [f"{stores[k][0]}/{stores[k][1]}" for k in hits]
+        else:
+            chosen.update(hits)
+    return chosen, unknown, ambiguous
+
+
 def open_stores(
     root: str | Path,
     split: str | None = None,
     dataset: str | None = None,
     sequences: Sequence[str] | None = None,
 ) -> list[ShardStore]:
-    """Open the indexed stores, optionally filtered by split, dataset and sequence ids."""
+    """Open the indexed stores, optionally filtered by split, dataset and sequence names (each named as
+    :func:`sequence_name_matches` reads it; names that match no store select nothing)."""
     root = Path(root)
+    entries = read_index(root)
+    if sequences is not None:
+        chosen, _, _ = match_sequences([(e.dataset, e.sequence) for e in entries], list(sequences))
+        entries = [e for k, e in enumerate(entries) if k in chosen]
     out = []
-    for e in read_index(root):
+    for e in entries:
         if split is not None and e.split != split:
             continue
         if dataset is not None and e.dataset != dataset:
-            continue
-        if sequences is not None and e.sequence not in sequences:
             continue
         out.append(ShardStore(root / e.path))
     return out
@@ -115,15 +152,19 @@ def select_stores(root: str | Path, sequences: Sequence[str] | None = None) -> l
     else:
         stores = open_stores(root)
     if sequences:
-        wanted = list(sequences)
-        known = {s.sequence for s in stores} | {f"{s.dataset}/{s.sequence}" for s in stores}
-        unknown = [s for s in wanted if s not in known]
+        chosen, unknown, ambiguous = match_sequences([(s.dataset, s.sequence) for s in stores], sequences)
+        have = sorted(f"{s.dataset}/{s.sequence}" for s in stores)
         if unknown:
             raise ShardError(
-                f"{root / INDEX_NAME}: no sequence {unknown} "
-                f"(have {sorted(f'{s.dataset}/{s.sequence}' for s in stores)})"
+                f"{root / INDEX_NAME}: no sequence {unknown} (have {have}; name one by its id, "
+                "dataset/id, or the end of its id, e.g. 0052 for 2011_09_26_drive_0052)"
             )
-        stores = [s for s in stores if s.sequence in wanted or f"{s.dataset}/{s.sequence}" in wanted]
+        if ambiguous:
+            name, hits = next(iter(ambiguous.items()))
+            raise ShardError(
+                f"{root / INDEX_NAME}: {name!r} names several sequences ({hits}); give the whole id"
+            )
+        stores = [s for k, s in enumerate(stores) if k in chosen]
     if not stores:
         raise ShardError(f"{root / INDEX_NAME}: index lists no sequences")
     return stores

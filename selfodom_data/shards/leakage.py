@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .index import IndexEntry, read_index, select_stores
+from .index import IndexEntry, read_index, select_stores, sequence_name_matches
 from .reader import ShardStore
 from .schema import INDEX_NAME, ShardError
 
@@ -235,7 +235,7 @@ def check_split_leakage(
             if e.split in test_splits:
                 test += [u] if (u := index_use(root, e)) is not None else []
             elif trains(e.split, train_splits, test_splits) and (
-                wanted is None or e.sequence in wanted or f"{e.dataset}/{e.sequence}" in wanted
+                wanted is None or any(sequence_name_matches(e.dataset, e.sequence, n) for n in wanted)
             ):
                 train += [u] if (u := store_use(ShardStore(root / e.path))) is not None else []
     else:  # a single store

@@ -22,7 +22,9 @@ class ShardStore:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         if self.path.name.startswith(".") or not (self.path / "zarr.json").exists():
-            raise ShardError(f"{self.path}: not a complete shard store")
+            near = sorted(self.path.parent.glob(f"*_{self.path.name}")) if self.path.suffix == ".zarr" else []
+            hint = f" (did you mean {near[0]}?)" if len(near) == 1 else ""
+            raise ShardError(f"{self.path}: not a complete shard store{hint}")
         try:
             self.group = zarr.open_group(self.path, mode="r", zarr_format=3)
         except Exception as e:  # noqa: BLE001

@@ -18,6 +18,7 @@ import io
 import json
 import shutil
 import zipfile
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -426,29 +427,10 @@ def write_kitti_raw(
         if f.exists() and f.read_text() != text and not overwrite:
             raise SynthKittiError(
                 f"{f} exists with other calibration values (another image size?); "
-                "use a new output folder or overwrite"
+                "use a new output folder or --overwrite (overwrite=True)"
             )
-    params = {
-        "n_frames": int(n_frames),
-        "width": int(width),
-        "height": int(height),
-        "seed": int(seed),
-        "gap": bool(gap),
-        "n_azimuth": int(n_azimuth),
-    }
-    done: set[str] = set()
-    for d in drives:
-        targets = (date_dir / f"{d}_sync", date_dir / f"{d}_extract", truth_dir / f"{d}.npz")
-        existing = [p for p in targets if p.exists()]
-        if not existing or overwrite:
-            continue
-        if len(existing) == len(targets) and _read_params(truth_dir / f"{d}.json") == params:
-            done.add(d)  # the same drive with the same parameters: nothing to do (reruns are cheap)
-            continue
-        raise SynthKittiError(
-            f"{existing[0]} already exists with other or unknown generator parameters "
-            "(pass overwrite to replace it)"
-        )
+    params = synth_params(n_frames, width, height, seed, gap, n_azimuth)
+    done = set() if overwrite else drives_already_written(out_root, drives, params)
 
     date_dir.mkdir(parents=True, exist_ok=True)
     truth_dir.mkdir(parents=True, exist_ok=True)
@@ -462,18 +444,16 @@ def write_kitti_raw(
     T_imu_velo = np.linalg.inv(calib["T_velo_imu"])
 
     bar = None
-    if progress:
+    todo = [d for d in drives if d not in done]
+    if progress and todo:
         from tqdm import tqdm
 
-        bar = tqdm(total=n_frames * len(drives), unit="frame", desc="synth kitti", dynamic_ncols=True)
+        bar = tqdm(total=n_frames * len(todo), unit="frame", desc="synth kitti", dynamic_ncols=True)
     written = []
     try:
         for drive, number in zip(drives, numbers, strict=True):
             if drive in done:
-                written.append(date_dir / f"{drive}_sync")
-                if bar is not None:
-                    bar.write(f"{drive}: already written with these parameters, skipped")
-                    bar.update(n_frames)
+                written.append(date_dir / f"{drive}_sync")  # skipped (the caller says so)
                 continue
             tmp = truth_dir / f".{drive}.json.partial"  # parameters first: the sync rename commits
             tmp.write_text(json.dumps(params, sort_keys=True) + "\n")
@@ -502,6 +482,46 @@ def write_kitti_raw(
         if bar is not None:
             bar.close()
     return written
+
+
+def synth_params(
+    n_frames: int = 40,
+    width: int = FULL_WIDTH,
+    height: int = FULL_HEIGHT,
+    seed: int = 0,
+    gap: bool = False,
+    n_azimuth: int = 2048,
+) -> dict:
+    """The generator parameters recorded in ``synth_truth/<drive>.json`` (what a rerun compares)."""
+    return {
+        "n_frames": int(n_frames),
+        "width": int(width),
+        "height": int(height),
+        "seed": int(seed),
+        "gap": bool(gap),
+        "n_azimuth": int(n_azimuth),
+    }
+
+
+def drives_already_written(out_root: str | Path, drives: Sequence[str], params: dict) -> set[str]:
+    """The ``drives`` that exist under ``out_root``, complete and written with ``params`` (a rerun skips
+    them). Raises ``SynthKittiError`` for a drive that exists with other or unknown parameters."""
+    out_root = Path(out_root)
+    done: set[str] = set()
+    for d in drives:
+        truth = out_root / "synth_truth"
+        targets = (out_root / DATE / f"{d}_sync", out_root / DATE / f"{d}_extract", truth / f"{d}.npz")
+        existing = [p for p in targets if p.exists()]
+        if not existing:
+            continue
+        if len(existing) == len(targets) and _read_params(truth / f"{d}.json") == params:
+            done.add(d)  # the same drive with the same parameters: nothing to do (reruns are cheap)
+            continue
+        raise SynthKittiError(
+            f"{existing[0]} already exists with other or unknown generator parameters "
+            "(--overwrite / overwrite=True replaces it)"
+        )
+    return done
 
 
 def _read_params(path: Path) -> dict | None:

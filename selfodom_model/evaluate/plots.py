@@ -9,6 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.colors import LogNorm  # noqa: E402
 
 from selfodom_model.evaluate.odometry import SequenceResult  # noqa: E402
 
@@ -57,6 +58,31 @@ def plot_error_vs_length(result: SequenceResult, path: str | Path) -> Path:
     return path
 
 
+def depth_colour_range(*depths: np.ndarray | None) -> tuple[float, float]:
+    """Colour range (metres) of depth pictures: the 1st..99th percentile of the first map with returns
+    > 0 (1..80 m when none has any). The rule of ``selfodom-data inspect``
+    (``selfodom_data.viz.pictures.depth_range``, which this wing may not import; a test keeps the two
+    equal), so that equal colours mean equal metres in both wings' pictures."""
+    for d in depths:
+        if d is None:
+            continue
+        v = np.asarray(d)[np.asarray(d) > 0]
+        v = v[np.isfinite(v)]
+        if v.size:
+            lo, hi = np.percentile(v, [1, 99])
+            if hi <= lo:
+                hi = lo + 1.0
+            return float(lo), float(hi)
+    return 1.0, 80.0
+
+
+def depth_colour_norm(gt: np.ndarray, pred: np.ndarray, max_depth: float = 80.0) -> LogNorm:
+    """The colour scale of a depth picture: logarithmic over :func:`depth_colour_range` of the LIDAR
+    returns (of the prediction, capped at ``max_depth``, when the frame has none)."""
+    vmin, vmax = depth_colour_range(gt, np.minimum(np.asarray(pred, dtype=np.float32), max_depth))
+    return LogNorm(vmin=max(vmin, 1e-3), vmax=max(vmax, 2e-3))
+
+
 def save_depth_png(
     image: np.ndarray,
     gt: np.ndarray,
@@ -65,17 +91,18 @@ def save_depth_png(
     max_depth: float = 80.0,
     title: str = "",
 ) -> Path:
-    """Three panels: the image, LIDAR depth (points over the dimmed image) and the predicted depth, with
-    one colour scale (turbo, metres, 0 .. min(max_depth, 95th percentile of the prediction))."""
+    """Three panels: the image, LIDAR depth (points over the dimmed image) and the predicted depth, in
+    one colour scale: turbo, **logarithmic** in metres over the LIDAR returns' 1st..99th percentile
+    (:func:`depth_colour_range`; the prediction's when the frame has no return, capped at ``max_depth``),
+    the scale of ``selfodom-data inspect``'s overlays."""
     path = Path(path)
     img = np.asarray(image)
     if img.ndim == 3 and img.shape[-1] == 1:
         img = img[..., 0]
     gt = np.asarray(gt, dtype=np.float32)
     pred = np.asarray(pred, dtype=np.float32)
-    fin = np.isfinite(pred)
-    vmax = float(min(max_depth, np.percentile(pred[fin], 95))) if fin.any() else max_depth
-    vmax = max(vmax, 1e-3)
+    norm = depth_colour_norm(gt, pred, max_depth)
+    vmin, vmax = float(norm.vmin or 0.0), float(norm.vmax or 0.0)
     h, w = pred.shape
     fig_w = 9.0
     fig, axes = plt.subplots(3, 1, figsize=(fig_w, 3 * fig_w * h / w + 1.2), dpi=110, layout="constrained")
@@ -91,20 +118,23 @@ def save_depth_png(
         c=gt[ys, xs],
         s=max(1.0, (1.5 * px_pt) ** 2),
         cmap="turbo",
-        vmin=0,
-        vmax=vmax,
+        norm=norm,
         marker="s",
         linewidths=0,
     )
     axes[1].set_xlim(-0.5, w - 0.5)
     axes[1].set_ylim(h - 0.5, -0.5)
     axes[1].set_title(f"LIDAR depth [m] ({len(xs)} points)", fontsize=9)
-    im = axes[2].imshow(pred, cmap="turbo", vmin=0, vmax=vmax, interpolation="nearest")
+    im = axes[2].imshow(np.clip(pred, norm.vmin, None), cmap="turbo", norm=norm, interpolation="nearest")
     axes[2].set_title("predicted depth [m]", fontsize=9)
     for ax in axes:
         ax.set_xticks([])
         ax.set_yticks([])
-    fig.colorbar(im, ax=list(axes[1:]), fraction=0.03, pad=0.01, label="depth [m]")
+    cb = fig.colorbar(im, ax=list(axes[1:]), fraction=0.03, pad=0.01, label="depth [m] (log scale)")
+    ticks = [t for t in (1, 2, 3, 5, 7, 10, 15, 20, 30, 50, 70, 100, 150, 200, 300) if vmin <= t <= vmax]
+    if ticks:
+        cb.set_ticks(ticks, labels=[str(t) for t in ticks])
+    cb.ax.minorticks_off()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)

@@ -98,7 +98,7 @@ class Config:
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     bf16: bool = True  # bf16 autocast of the networks on CUDA (losses stay float32)
-    threads: int = 0  # torch CPU threads; 0 = torch's default
+    threads: int = 0  # torch CPU threads; 0 = chosen from the usable CPUs and the load (training/threads.py)
     ddp_find_unused: bool = False  # DistributedDataParallel(find_unused_parameters=...)
     # ---------------------------------------------------------------- output and logging
     out: str = ""  # run folder; "" = runs/<date-time>

@@ -147,8 +147,7 @@ class Trainer:
         self.device = resolve_device(cfg, self.dist.local_rank)
         if self.device.type == "cuda":
             torch.cuda.set_device(self.device)
-        if cfg.threads > 0:
-            torch.set_num_threads(cfg.threads)
+        self._set_threads()
         self.amp = self.device.type == "cuda" and cfg.bf16
         self.step = 0
         self.stages_done: list[str] = []
@@ -158,6 +157,27 @@ class Trainer:
         self.best: dict[str, Any] = {}  # stage, loss, epoch, step of RUN/checkpoints/best.pt
         self.val_ref: float | None = None  # coarse's last validation ratio (fine's drift reference)
 
+    def _set_threads(self) -> None:
+        """torch's CPU threads: ``threads=N``, or with 0 the choice of :mod:`.threads` (kept in the run's
+        config.yaml, so that a resumed run computes with the same count)."""
+        import os
+
+        from .threads import choose_threads, machine_load, usable_cpus
+
+        cfg = self.cfg
+        local = int(os.environ.get("LOCAL_WORLD_SIZE", "1"))
+        if cfg.threads <= 0:
+            cpus, load = usable_cpus(), machine_load()
+            cfg.threads = choose_threads(0, cpus, load, local)
+            logger.info(
+                "CPU threads: %d (%d usable CPUs, load %.1f%s; threads=N sets it)",
+                cfg.threads,
+                cpus,
+                load,
+                f", {local} training processes" if local > 1 else "",
+            )
+        torch.set_num_threads(cfg.threads)
+
     # ------------------------------------------------------------------------------------------- run
     def run(self) -> RunResult:
         cfg = self.cfg
@@ -165,14 +185,31 @@ class Trainer:
             raise TrainError("no SHARDS folder given")
         check_labels(cfg)  # before anything is written
         leaks = self._check_leakage()
+        # the ImageNet weights of fresh networks (resume and init_from bring their own): resolved before
+        # the run folder exists, so an offline machine without the cached file gets its error first
+        fresh = not cfg.resume and not cfg.init_from
+        imagenet = resolve_imagenet_weights(cfg.imagenet_weights) if fresh else None
         self.run_dir = self._run_dir()
         ckpt_path = self.run_dir / "checkpoints" / "last.pt"
         resume_ckpt = self._resume_checkpoint(ckpt_path) if cfg.resume else None
         probe = self._open_run()
         if leaks:
             self.log.write({"event": "leakage", "allowed": True, "overlaps": leaks})
-        self._build_networks(probe, resume_ckpt, ckpt_path)
+        self._build_networks(probe, resume_ckpt, ckpt_path, imagenet)
         del probe
+        if resume_ckpt is not None and all(st in self.stages_done for st in cfg.stages()):
+            st = str(resume_ckpt["stage"])
+            logger.warning(
+                "%s: nothing to resume: the run finished stage(s) %s (%s: epoch %s of %d, step %d); "
+                "raise epochs_%s=N to train on, or start a new --out",
+                ckpt_path,
+                ", ".join(self.stages_done),
+                st,
+                resume_ckpt["epoch"],
+                cfg.epochs(st),
+                self.step,
+                st.replace("-", "_"),
+            )
         ckpt_file = None
         with StopFlag() as self.stop:
             for stage in cfg.stages():
@@ -244,14 +281,16 @@ class Trainer:
         return probe
 
     def _build_networks(
-        self, probe: WindowDataset, resume_ckpt: dict[str, Any] | None, ckpt_path: Path
+        self,
+        probe: WindowDataset,
+        resume_ckpt: dict[str, Any] | None,
+        ckpt_path: Path,
+        imagenet: Path | None = None,
     ) -> None:
         """PoseNet and DepthNet from the checkpoint to resume, ``init_from``, or fresh (IMU statistics of
-        the training split)."""
+        the training split; ``imagenet``: the resolved ImageNet state dict of both encoders)."""
         cfg = self.cfg
         seed_everything(cfg.seed)
-        fresh = resume_ckpt is None and not cfg.init_from  # else the weights come from a file anyway
-        imagenet = resolve_imagenet_weights(cfg.imagenet_weights) if fresh else None
         self.posenet = build_posenet(cfg, imagenet).to(self.device)
         self.depthnet = build_depthnet(cfg, imagenet).to(self.device)
         if resume_ckpt is not None:

@@ -32,6 +32,7 @@ from selfodom_data.shards import ShardStore, ShardWriter, compute_window_starts
 
 from .poses import odometry_to_cam2, oxts_to_camera_poses
 from .reader import (
+    RAW_ROOT_TOKEN,
     DriveNotFoundError,
     ImageError,
     PoseFileError,
@@ -367,6 +368,9 @@ def build_sequence(job: SequenceJob, reporter: Reporter) -> SequenceResult:
         final = wr.commit()
         st.add("write", t0)
     reporter.close(f"{n} frames")
+    # the store keeps "<raw root>/..." (its bytes must not depend on where the data lies); the summary
+    # shows the path as the user can open it
+    res.warnings = [w.replace(RAW_ROOT_TOKEN, str(job.raw_root)) for w in res.warnings]
     res.frames, res.windows, res.path = n, int(len(windows)), str(final)
     res.info = _info(imu_source, pose_source, lidar_median)
     res.info["imu_valid_fraction"] = float(imu_valid.mean()) if len(imu_valid) else 1.0

@@ -19,7 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .calibration import CalibrationError, KittiCalib, KittiInputError, load_calibration
+from .calibration import (
+    CAM_TO_CAM,
+    IMU_TO_VELO,
+    VELO_TO_CAM,
+    CalibrationError,
+    KittiCalib,
+    KittiInputError,
+    load_calibration,
+)
 
 __all__ = [
     "CalibrationError",
@@ -336,6 +344,26 @@ def find_drives(raw_root: str | Path) -> list[DriveRef]:
     return out
 
 
+#: Stands for RAW_ROOT in the warnings a store keeps (``attrs["warnings"]``); the build's summary
+#: replaces it with the root the user gave.
+RAW_ROOT_TOKEN = "<raw root>"
+
+
+def complete_drives(raw_root: str | Path, camera: str = "image_02") -> list[str]:
+    """The drives under RAW_ROOT that have what a build reads first: the three calibration files of their
+    date and a ``<camera>/data`` folder (the rest is checked when the drive is opened)."""
+    try:
+        refs = find_drives(raw_root)
+    except DriveNotFoundError:
+        return []
+    return [
+        r.name
+        for r in refs
+        if all((r.sync_dir.parent / f).is_file() for f in (CAM_TO_CAM, VELO_TO_CAM, IMU_TO_VELO))
+        and (r.sync_dir / camera / "data").is_dir()
+    ]
+
+
 @dataclass
 class RawDrive:
     """One opened KITTI raw ``_sync`` drive (checked calibration, file lists, clocks and OXTS).
@@ -398,7 +426,7 @@ class RawDrive:
             first = next(self._expected_path(k, f) for k, s in sensors.items() if f not in s)
             warnings.append(
                 f"{len(missing)} of {len(in_range)} frames lack a sensor and are "
-                f"skipped; first missing file: <raw root>/{first}"
+                f"skipped; first missing file: {RAW_ROOT_TOKEN}/{first}"
             )
         if end is not None and max(union) < end:
             warnings.append(f"manifest range ends at frame {end} but the drive's last frame is {max(union)}")
@@ -426,7 +454,7 @@ class RawDrive:
             return t, rows[:, IMU_COLUMNS], "oxts_extract_100hz", w
         ok = self.oxts_frames < len(self.oxts_timestamps)
         t = self.oxts_timestamps[self.oxts_frames[ok]]
-        w = [f"no <raw root>/{self._rel(ex)} folder: IMU from the 10 Hz synced OXTS (oxts_sync_10hz)"]
+        w = [f"no {RAW_ROOT_TOKEN}/{self._rel(ex)} folder: IMU from the 10 Hz synced OXTS (oxts_sync_10hz)"]
         return t, self.oxts[ok][:, IMU_COLUMNS], "oxts_sync_10hz", w
 
 

@@ -1,0 +1,70 @@
+"""How many CPU threads torch runs the training with (``Config.threads``; 0 = chosen here).
+
+torch's default is one thread per core of the machine. Where the cores are shared, that is the slow
+choice: torch's threads wait for each other at every operation, so one thread that is descheduled stalls
+them all. Measured on a loaded 2-core machine (issue 21): one DepthNet step took 1.6 s with one thread
+and 4.2-7.9 s with two. So with ``threads: 0`` the trainer takes the CPUs the process may use
+(:func:`usable_cpus`: its affinity mask, capped by a cgroup CPU quota), shares them between the training
+processes of this machine, and leaves out what other processes keep busy (the 1-minute load average).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+__all__ = ["choose_threads", "usable_cpus", "machine_load"]
+
+
+def _cgroup_quota(root: Path = Path("/sys/fs/cgroup")) -> float | None:
+    """CPUs granted by a cgroup quota (v2 ``cpu.max``, v1 ``cpu.cfs_quota_us``), None without one."""
+    try:
+        quota, period = (root / "cpu.max").read_text().split()[:2]
+        if quota != "max":
+            return int(quota) / int(period)
+        return None
+    except (OSError, ValueError):
+        pass
+    try:
+        q = int((root / "cpu" / "cpu.cfs_quota_us").read_text())
+        p = int((root / "cpu" / "cpu.cfs_period_us").read_text())
+        return q / p if q > 0 and p > 0 else None
+    except (OSError, ValueError):
+        return None
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on: ``os.sched_getaffinity`` (``os.cpu_count`` where the platform has no
+    affinity), capped by a cgroup CPU quota (a container's ``--cpus``); at least 1."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    quota = _cgroup_quota()
+    if quota is not None:
+        n = min(n, max(1, math.ceil(quota)))
+    return max(1, n)
+
+
+def machine_load() -> float:
+    """The 1-minute load average (runnable processes, all of the machine); 0 where there is none."""
+    try:
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return 0.0
+
+
+def choose_threads(requested: int, cpus: int, load: float = 0.0, local_processes: int = 1) -> int:
+    """torch's CPU thread count for one training process.
+
+    ``requested`` > 0 (``threads=N``) is taken as it is. Otherwise: the ``cpus`` the process may use,
+    shared between the ``local_processes`` training processes of this machine (torchrun's
+    ``LOCAL_WORLD_SIZE``), less the CPUs that other work keeps busy (``load``, rounded), at least 1.
+    """
+    if requested > 0:
+        return int(requested)
+    procs = max(1, int(local_processes))
+    share = max(1, int(cpus) // procs)
+    idle = round(max(0.0, float(cpus) - max(0.0, float(load))))
+    return max(1, min(share, idle // procs))
