@@ -171,7 +171,7 @@ def shell_commands(text: str) -> Iterator[list[str]]:
             yield cmd
 
 
-def _strip_wrappers(words: list[str]) -> list[str]:
+def strip_wrappers(words: list[str]) -> list[str]:
     """``FOO=1 nice -n 10 timeout 60 selfodom-data ...`` -> ``selfodom-data ...``; ``python3 -m
     selfodom_model.train_cli`` and ``torchrun ... -m selfodom_model.train_cli`` -> ``selfodom-train``."""
     w = list(words)
@@ -234,7 +234,7 @@ def config_keys() -> set[str]:
 
 def check_command(words: list[str]) -> list[str]:
     """Problems of one ``selfodom-*`` command line (empty when it names real subcommands and flags)."""
-    w = _strip_wrappers(words)
+    w = strip_wrappers(words)
     if not w or w[0] not in PROGRAMS:
         return []
     prog = w[0]

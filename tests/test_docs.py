@@ -85,6 +85,28 @@ def test_readme_starts_with_the_install_and_the_test_command():
     assert test_cmd in [ln.strip() for ln in ci], ".ci/run must run the README's test command"
 
 
+def test_readme_pipeline_is_what_the_quickstart_runs():
+    """The README's pipeline block is not run because docs/quickstart.md runs the same commands."""
+    from doc_blocks import strip_wrappers
+
+    readme = [
+        b
+        for b in parse_blocks(REPO / "README.md")[0]
+        if b.marker == NOT_RUN and "quickstart" in (b.reason or "")
+    ]
+    assert readme, "README.md: the pipeline block that docs/quickstart.md runs"
+    quick = {
+        tuple(strip_wrappers(w))
+        for b in parse_blocks(REPO / "docs" / "quickstart.md")[0]
+        if b.runs and b.lang == "bash"
+        for w in shell_commands(b.text)
+    }
+    missing = [
+        " ".join(w) for b in readme for w in shell_commands(b.text) if tuple(strip_wrappers(w)) not in quick
+    ]
+    assert not missing, f"README commands that docs/quickstart.md does not run: {missing}"
+
+
 def test_readme_lists_every_page_of_docs():
     readme = (REPO / "README.md").read_text()
     missing = [p.name for p in sorted((REPO / "docs").glob("*.md")) if f"docs/{p.name}" not in readme]

@@ -122,6 +122,18 @@ def test_trainer_sets_and_records_the_chosen_threads(tmp_path):
         torch.set_num_threads(before)
 
 
+def test_an_omp_num_threads_of_the_user_is_kept(monkeypatch):
+    from selfodom_model.training.threads import set_torch_threads
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        monkeypatch.setenv("OMP_NUM_THREADS", "1")
+        assert set_torch_threads(0) == 1 and set_torch_threads(2) == 2 == torch.get_num_threads()
+    finally:
+        torch.set_num_threads(before)
+
+
 # ------------------------------------------------------------------------------ synth messages
 def test_synth_says_wrote_then_skipped_and_names_overwrite(tmp_path):
     from selfodom_data.cli import app
@@ -184,6 +196,7 @@ def test_warnings_show_the_raw_root_and_the_store_keeps_the_token(kitti_raw_samp
 
 
 # ------------------------------------------------------------------------------ --resume when done
+@pytest.mark.slow  # two short trainings: ~10 s on idle cores, minutes on busy ones
 def test_resume_of_a_finished_run_says_what_it_found(tmp_path, caplog):
     from selfodom_model.training import Config, train
 

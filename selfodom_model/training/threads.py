@@ -10,11 +10,14 @@ processes of this machine, and leaves out what other processes keep busy (the 1-
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 from pathlib import Path
 
-__all__ = ["choose_threads", "usable_cpus", "machine_load"]
+__all__ = ["choose_threads", "usable_cpus", "machine_load", "set_torch_threads"]
+
+logger = logging.getLogger(__name__)
 
 
 def _cgroup_quota(root: Path = Path("/sys/fs/cgroup")) -> float | None:
@@ -68,3 +71,28 @@ def choose_threads(requested: int, cpus: int, load: float = 0.0, local_processes
     share = max(1, int(cpus) // procs)
     idle = round(max(0.0, float(cpus) - max(0.0, float(load))))
     return max(1, min(share, idle // procs))
+
+
+def set_torch_threads(requested: int = 0, local_processes: int = 1) -> int:
+    """Set torch's CPU threads to ``requested`` or, with 0, to :func:`choose_threads` of this machine (an
+    ``OMP_NUM_THREADS`` in the environment is then kept: the user chose). Logs the choice; returns it."""
+    import torch
+
+    if requested <= 0 and os.environ.get("OMP_NUM_THREADS"):
+        n = torch.get_num_threads()
+        logger.info("CPU threads: %d (OMP_NUM_THREADS)", n)
+        return n
+    if requested > 0:
+        n = int(requested)
+    else:
+        cpus, load = usable_cpus(), machine_load()
+        n = choose_threads(0, cpus, load, local_processes)
+        logger.info(
+            "CPU threads: %d (%d usable CPUs, load %.1f%s; threads=N sets it)",
+            n,
+            cpus,
+            load,
+            f", {local_processes} training processes" if local_processes > 1 else "",
+        )
+    torch.set_num_threads(n)
+    return n

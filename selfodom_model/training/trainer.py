@@ -162,21 +162,9 @@ class Trainer:
         config.yaml, so that a resumed run computes with the same count)."""
         import os
 
-        from .threads import choose_threads, machine_load, usable_cpus
+        from .threads import set_torch_threads
 
-        cfg = self.cfg
-        local = int(os.environ.get("LOCAL_WORLD_SIZE", "1"))
-        if cfg.threads <= 0:
-            cpus, load = usable_cpus(), machine_load()
-            cfg.threads = choose_threads(0, cpus, load, local)
-            logger.info(
-                "CPU threads: %d (%d usable CPUs, load %.1f%s; threads=N sets it)",
-                cfg.threads,
-                cpus,
-                load,
-                f", {local} training processes" if local > 1 else "",
-            )
-        torch.set_num_threads(cfg.threads)
+        self.cfg.threads = set_torch_threads(self.cfg.threads, int(os.environ.get("LOCAL_WORLD_SIZE", "1")))
 
     # ------------------------------------------------------------------------------------------- run
     def run(self) -> RunResult:
