@@ -85,16 +85,18 @@ def test_readme_starts_with_the_install_and_the_test_command():
     assert test_cmd in [ln.strip() for ln in ci], ".ci/run must run the README's test command"
 
 
-def test_readme_pipeline_is_what_the_quickstart_runs():
-    """The README's pipeline block is not run because docs/quickstart.md runs the same commands."""
+def test_blocks_left_to_the_quickstart_are_what_it_runs():
+    """A block marked not-run because "docs/quickstart.md runs these commands" (the README's pipeline, the
+    demo of docs/training.md): every one of its commands is one that the quickstart runs."""
     from doc_blocks import strip_wrappers
 
-    readme = [
+    left = [
         b
-        for b in parse_blocks(REPO / "README.md")[0]
-        if b.marker == NOT_RUN and "quickstart" in (b.reason or "")
+        for f in FILES
+        for b in parse_blocks(f)[0]
+        if b.marker == NOT_RUN and "docs/quickstart.md runs" in (b.reason or "")
     ]
-    assert readme, "README.md: the pipeline block that docs/quickstart.md runs"
+    assert any(b.path.name == "README.md" for b in left), "README.md: the pipeline block the quickstart runs"
     quick = {
         tuple(strip_wrappers(w))
         for b in parse_blocks(REPO / "docs" / "quickstart.md")[0]
@@ -102,9 +104,12 @@ def test_readme_pipeline_is_what_the_quickstart_runs():
         for w in shell_commands(b.text)
     }
     missing = [
-        " ".join(w) for b in readme for w in shell_commands(b.text) if tuple(strip_wrappers(w)) not in quick
+        f"{b.where}: {' '.join(w)}"
+        for b in left
+        for w in shell_commands(b.text)
+        if tuple(strip_wrappers(w)) not in quick
     ]
-    assert not missing, f"README commands that docs/quickstart.md does not run: {missing}"
+    assert not missing, "commands that docs/quickstart.md does not run:\n" + "\n".join(missing)
 
 
 def test_readme_lists_every_page_of_docs():
