@@ -20,6 +20,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -185,11 +186,13 @@ def _run_block(b: Block, cwd: Path, env: dict[str, str], k: int) -> str:
         script = cwd / f".docs_block_{k}.py"
         script.write_text(b.text)
         argv = [sys.executable, str(script)]
+    t0 = time.perf_counter()
     try:
         p = subprocess.run(argv, cwd=cwd, env=env, capture_output=True, text=True, timeout=BLOCK_TIMEOUT_S)
     except subprocess.TimeoutExpired as e:
         pytest.fail(f"{b.where}: still running after {BLOCK_TIMEOUT_S} s\n{e.stdout}\n{e.stderr}")
     out = p.stdout + p.stderr
+    print(f"docs test: {b.where} ran in {time.perf_counter() - t0:.1f} s (load {os.getloadavg()[0]:.1f})")
     if p.returncode != 0:
         pytest.fail(
             f"{b.where}: exit {p.returncode}\n--- block ---\n{b.text}--- output (tail) ---\n{out[-6000:]}"
