@@ -156,10 +156,7 @@ def depth(
     """Abs Rel, Sq Rel, RMSE, RMSE log, δ<1.25^k against lidar_depth: metric and median-scaled; ε μ/σ."""
     from selfodom_model.evaluate import runner, tables
     from selfodom_model.evaluate.depth_model import evaluate_depth_model
-    from selfodom_model.training.threads import set_torch_threads
 
-    if device == "cpu":
-        set_torch_threads()  # the trainer's choice: one thread where the cores are busy
     try:
         doc = evaluate_depth_model(
             depth_model,
@@ -208,10 +205,6 @@ def predict(
     """Run PoseNet over sliding windows of every sequence and write KITTI and TUM trajectories."""
     from selfodom_model.evaluate.predict import run_predict
     from selfodom_model.training.checkpoint import CheckpointError
-    from selfodom_model.training.threads import set_torch_threads
-
-    if device == "cpu":
-        set_torch_threads()  # the trainer's choice: one thread where the cores are busy
 
     errors: tuple[type[Exception], ...] = (*_errors(), CheckpointError)
     try:
