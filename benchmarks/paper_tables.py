@@ -76,7 +76,7 @@ class Budget:
     """Steps per stage (optimiser steps of ``batch`` windows) and the evaluation cadence."""
 
     pretrain: int = 2000
-    coarse: int = 1500
+    coarse: int = 6000  # 24k windows: about the paper's shortest coarse stage (30 epochs of 1000 windows)
     fine: int = 1500
     eval_every: int = 250
     batch: int = 4
@@ -232,6 +232,12 @@ def label_quality(shards: Path, cfg: Any) -> dict[str, Any]:
     }
 
 
+def stage_done(run: Path, stage: str, steps: int) -> bool:
+    """Whether ``run``'s ``stage`` was trained for at least ``steps`` steps (a larger budget resumes it)."""
+    f = run / stage / "done.json"
+    return f.exists() and int(json.loads(f.read_text())["steps"]) >= steps
+
+
 def run_row(
     spec: RunSpec, out: Path, shards: Path, budget: Budget, phase: str = "all"
 ) -> dict[str, Any] | None:
@@ -240,8 +246,11 @@ def run_row(
     from selfodom_model.training import Config
 
     res_file = out / "results" / f"{spec.name}.json"
+    steps = {"coarse": budget.coarse, "fine": budget.fine}
     if res_file.exists():
-        return json.loads(res_file.read_text())
+        done = json.loads(res_file.read_text())
+        if done.get("steps") == steps:
+            return done
     run = out / "runs" / spec.name
     curve_file = out / "curves" / f"{spec.name}.json" if spec.curve else None
     time_file = run / "time.json"
@@ -249,7 +258,7 @@ def run_row(
     kw = {**common_config(budget), **spec.overrides}
     stages = ["fine"] if spec.start else ["coarse", "fine"]
     for stage in stages:
-        if (run / stage / "export" / "pose.ts").exists() or (phase == "coarse" and stage == "fine"):
+        if stage_done(run, stage, getattr(budget, stage)) or (phase == "coarse" and stage == "fine"):
             continue
         extra: dict[str, Any] = {}
         if spec.start:
@@ -259,9 +268,15 @@ def run_row(
         sec = train_stage(cfg, getattr(budget, stage), budget, curve_file, shards, spec.name)
         times[stage] = times.get(stage, 0.0) + sec
         time_file.write_text(json.dumps(times))
+        (run / stage / "done.json").write_text(json.dumps({"steps": getattr(budget, stage)}))
     if phase == "coarse":
         return None
-    result: dict[str, Any] = {"spec": dataclasses.asdict(spec), "times_s": times, "stages": {}}
+    result: dict[str, Any] = {
+        "spec": dataclasses.asdict(spec),
+        "steps": steps,
+        "times_s": times,
+        "stages": {},
+    }
     for stage in stages:
         pose = run / stage / "export" / "pose.ts"
         sc = {split: ev.score_pose_file(pose, shards, split) for split in SPLITS}
