@@ -34,6 +34,7 @@ from . import facts
 from .facts import DATASET
 from .poses import odometry_to_cam2, oxts_to_camera_poses
 from .reader import (
+    RAW_ROOT_TOKEN,
     DriveNotFoundError,
     ImageError,
     PoseFileError,
@@ -330,7 +331,9 @@ def open_sequence(job: SequenceJob) -> SequencePlan:
         make_frame=make_frame,
         finish=finish,
         info=info,
-        warnings=notes,
+        # the store keeps "<raw root>/..." (its bytes must not depend on where the data lies); the summary
+        # shows the path as the user can open it
+        warnings=[w.replace(RAW_ROOT_TOKEN, str(job.raw_root)) for w in notes],
         stages=st,
     )
 
