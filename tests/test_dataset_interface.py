@@ -25,12 +25,13 @@ REPO = Path(__file__).resolve().parent.parent
 NAMES = tuple(REGISTRY)
 # a name as a word, any case, "_" a word boundary too: "kitti", "KITTI_X", "read_kitti_file" (not "kittiwake")
 WORD = re.compile(r"(?i)(?<![A-Za-z0-9])(" + "|".join(NAMES) + r")(?![A-Za-z0-9])")
-# KITTI's and MVSEC's synthetic raw writers stay in selfodom_data/synth/ (the synthetic-world work of the
-# benchmark drives edits them in parallel); they move into their dataset's sub-package after that lands.
+# KITTI's and MVSEC's synthetic raw writers, and the science benchmark's drives (written in KITTI's raw
+# layout), stay in selfodom_data/synth/ next to the synthetic world they render.
 ALLOWED = {
     "selfodom_data/datasets/__init__.py",
     "selfodom_data/synth/kitti.py",
     "selfodom_data/synth/mvsec.py",
+    "selfodom_data/synth/benchmark.py",
 }
 
 
