@@ -243,6 +243,11 @@ def test_cli_build_and_label_refuse(tmp_path):
     res = runner.invoke(app, [*args, "--allow-leakage"])  # goes on (and fails on the empty drive folder)
     assert "warning: split leakage:" in res.output and "(allowed by --allow-leakage)" in res.output
     assert res.exit_code == 1 and "error: split leakage" not in res.output
+    # the build recorded the manifest's ranges for the trainer's guard (SHARDS/split_ranges.json)
+    from selfodom_data.shards import read_split_ranges
+
+    recorded = read_split_ranges(out)
+    assert recorded is not None and any(u.label.startswith("sequence kitti/09 ") for u in recorded)
     # label: a training store inside 09's frames is refused before labelling
     root = tmp_path / "sh"
     kitti_store(root, D09, D09, np.arange(0, 12), "train")
@@ -253,6 +258,7 @@ def test_cli_build_and_label_refuse(tmp_path):
     res = runner.invoke(app, ["label", str(root), "--depth-model", str(model), "--no-progress"])
     assert res.exit_code == 1 and "error: split leakage: train store kitti/" in res.output
     assert not ShardStore(root / "kitti" / f"{D09}.zarr").has_labels
+    assert read_split_ranges(root) is None  # refused: nothing written
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = runner.invoke(
@@ -272,3 +278,4 @@ def test_cli_build_and_label_refuse(tmp_path):
     assert (
         "(allowed by --allow-leakage)" in res.output and ShardStore(root / "kitti" / f"{D09}.zarr").has_labels
     )
+    assert len(read_split_ranges(root) or []) == len(load_manifest().split_ranges())

@@ -164,3 +164,34 @@ def test_trainer_refuses_split_leakage_unless_allowed(tmp_path):
     train(tiny(root, run, stage="depth-pretrain", allow_leakage=True, epochs_depth_pretrain=0))
     (rec,) = records(run, "leakage")
     assert rec["allowed"] and "raw frames 0..7 of 2011_09_30_drive_0033" in rec["overlaps"][0]
+
+
+def test_trainer_uses_the_manifest_test_ranges_recorded_by_build_and_label(tmp_path, caplog):
+    """A training store of odometry 09's drive with no test store in the root: refused through the test
+    ranges that build and label record in SHARDS/split_ranges.json (the trainer reads no manifest)."""
+    from selfodom_data.manifest import load_manifest
+    from selfodom_data.shards import LeakageError, read_split_ranges, write_split_ranges
+
+    root = tmp_path / "leak"
+    make_shards(root, {"a": "train"}, n_frames=8, height=H, width=W, raw_drive="2011_09_30_drive_0033")
+    run = tmp_path / "run"
+    # no recorded ranges (stores written by hand or by an older toolkit): trains, with a warning naming why
+    with caplog.at_level("WARNING"):
+        train(tiny(root, tmp_path / "unchecked", stage="depth-pretrain", epochs_depth_pretrain=0))
+    assert any("split_ranges.json" in r.getMessage() for r in caplog.records)
+    mf = load_manifest()
+    write_split_ranges(root, mf.split_ranges())
+    got = read_split_ranges(root)
+    assert got is not None and {(u.label, u.split, u.source, u.start, u.end) for u in got} == {
+        (u.label, u.split, u.source, u.start, u.end) for u in mf.split_ranges()
+    }
+    with pytest.raises(
+        LeakageError,
+        match=r"train store kitti/a .* uses raw frames 0\.\.7 of 2011_09_30_drive_0033 \(8 frames\) inside "
+        r"test sequence kitti/09 \(data_manifest\.yaml kitti\.sequences\.09\) \(frames 0\.\.1590\)",
+    ):
+        train(tiny(root, run, stage="depth-pretrain"))
+    assert not run.exists()  # refused before anything is written
+    train(tiny(root, run, stage="depth-pretrain", allow_leakage=True, epochs_depth_pretrain=0))
+    (rec,) = records(run, "leakage")
+    assert "inside test sequence kitti/09" in rec["overlaps"][0]

@@ -25,7 +25,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from selfodom_data.shards import INDEX_NAME, ShardError, ShardStore, read_index, rebuild_index, store_path
+from selfodom_data.shards import (
+    INDEX_NAME,
+    ShardError,
+    ShardStore,
+    read_index,
+    rebuild_index,
+    store_path,
+    write_split_ranges,
+)
 from selfodom_data.shards.leakage import (
     TEST_SPLITS,
     Overlap,
@@ -196,6 +204,7 @@ def run_build(
     check_build_leakage(jobs, out, reference=leakage_reference, allow=allow_leakage)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    write_split_ranges(out, leakage_reference)  # the trainer's guard reads the manifest's ranges here
     rebuild_index(out)  # repairs an index left stale by a crash between store rename and index write
     results: dict[int, SequenceResult] = {}
     todo: list[int] = []

@@ -97,7 +97,8 @@ def label_cmd(
     import warnings
 
     from selfodom_data.labels import BadDepthWarning, LabelError, label_shards
-    from selfodom_data.shards import LeakageWarning, ShardError, check_split_leakage
+    from selfodom_data.shards import LeakageWarning, ShardError, check_split_leakage, write_split_ranges
+    from selfodom_data.shards.split_ranges import split_ranges_path
 
     mf = manifest_or_fail(manifest)
     try:
@@ -107,6 +108,7 @@ def label_cmd(
                 shards, sequences=sequence or None, reference=mf.split_ranges(), allow=allow_leakage
             )
         report_allowed_leakage(overlaps)
+        write_split_ranges(split_ranges_path(shards).parent, mf.split_ranges())  # for the trainer's guard
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", BadDepthWarning)
             results = label_shards(

@@ -14,9 +14,10 @@ atomically.
 
 Modules: :mod:`.schema` (names, dtypes, encoding), :mod:`.writer`, :mod:`.reader`, :mod:`.index`,
 :mod:`.labels` (the labels group), :mod:`.windows`, :mod:`.files` (atomic writes), :mod:`.leakage` (the
-split-leakage guard), :mod:`.frame_files` (per-frame arrays written and read straight from zarr's shard
-files). This package imports only numpy, zarr and zarr's own codec libraries (numcodecs, google-crc32c),
-so the trainer can use it.
+split-leakage guard), :mod:`.split_ranges` (the manifest's split ranges recorded for the trainer),
+:mod:`.frame_files` (per-frame arrays written and read straight from zarr's shard files). This package
+imports only numpy, zarr and zarr's own codec libraries (numcodecs, google-crc32c), so the trainer can
+use it.
 """
 
 from .files import atomic_write_text
@@ -38,6 +39,7 @@ from .schema import (
     store_path,
     toolkit_version,
 )
+from .split_ranges import SPLIT_RANGES_NAME, read_split_ranges, write_split_ranges
 from .windows import compute_window_starts, compute_window_starts_by_time
 from .writer import ShardWriter, remove_partials
 
@@ -50,6 +52,7 @@ __all__ = [
     "LABELS_GROUP",
     "LABEL_ARRAYS",
     "REQUIRED_ATTRS",
+    "SPLIT_RANGES_NAME",
     "IndexEntry",
     "LeakageError",
     "LeakageWarning",
@@ -71,9 +74,11 @@ __all__ = [
     "lidar_returns",
     "open_stores",
     "read_index",
+    "read_split_ranges",
     "rebuild_index",
     "remove_partials",
     "select_stores",
     "store_path",
     "toolkit_version",
+    "write_split_ranges",
 ]

@@ -198,18 +198,36 @@ class Trainer:
         )
 
     def _check_leakage(self) -> list[str]:
-        """The split-leakage guard over the shards' index (no test store is opened): raises LeakageError,
+        """The split-leakage guard over the shards' index (no test store is opened) and the manifest's
+        test ranges that build and label recorded in ``SHARDS/split_ranges.json``: raises LeakageError,
         or with ``allow_leakage`` returns the overlaps (recorded in metrics.jsonl)."""
         import warnings
 
-        from selfodom_data.shards import LeakageWarning, check_split_leakage
+        from selfodom_data.shards import (
+            SPLIT_RANGES_NAME,
+            LeakageWarning,
+            check_split_leakage,
+            read_split_ranges,
+        )
 
         cfg = self.cfg
         splits = [s.strip() for s in cfg.split.split(",") if s.strip()] if cfg.split else None
+        reference = read_split_ranges(cfg.shards)
+        if reference is None:
+            logger.warning(
+                "%s: no %s (written by `selfodom-data build` and `label`): the split-leakage guard checks "
+                "the test stores present only, not the manifest's test ranges",
+                cfg.shards,
+                SPLIT_RANGES_NAME,
+            )
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", LeakageWarning)  # logged by the guard and recorded below
             overlaps = check_split_leakage(
-                cfg.shards, train_splits=splits, sequences=cfg.sequences, allow=cfg.allow_leakage
+                cfg.shards,
+                train_splits=splits,
+                sequences=cfg.sequences,
+                reference=reference or (),
+                allow=cfg.allow_leakage,
             )
         return [o.message for o in overlaps]
 
