@@ -6,8 +6,9 @@ Rows (all single process unless stated):
 - real sample (drive 0052, 20 frames of 1242x375) and one synthetic drive at full KITTI size (1242x375):
   build frames/s, seconds per frame of each stage (read+decode, projection, resize, write), and the floor =
   reading and decoding the same PNGs and .bin files alone (cv2.imread + the .bin read) on this machine.
+- the synthetic drive again with format 2's codecs (no per-chunk crc32c): the checksum's cost.
 - ``--workers 2`` on two synthetic sequences against ``--workers 1`` (wall clock of the whole build).
-- the write path of one frame (codec alone, zarr's writer, the streaming writer; formats 1 and 2), from
+- the write path of one frame (codec alone, zarr's writer, the streaming writer; formats 1, 2 and 3), from
   ``shard_codecs.py``: where the ``write`` stage's time goes.
 Goals: build within 1.5x of the floor (wall, one worker) on the 160 real frames and the synthetic full-size
 drive (issue 14); workers=2 close to 2x on two sequences where there are cores to spare.
@@ -16,6 +17,7 @@ drive (issue 14); workers=2 close to 2x on two sequences where there are cores t
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
 import tempfile
@@ -87,6 +89,19 @@ def timed_build(raw: Path, out: Path, drives: list[str], workers: int = 1, repea
     return best, best_res, best_cpu
 
 
+@contextlib.contextmanager
+def format2_codecs():
+    """Write format 2's chunks (no crc32c) inside the block: the checksum's cost, same run."""
+    from selfodom_data.shards import schema
+
+    orig = schema.compressors
+    schema.compressors = lambda *a: orig(*a)[:1]
+    try:
+        yield
+    finally:
+        schema.compressors = orig
+
+
 def stage_row(name: str, res, wall: float, floor: float, n: int, cpu: float) -> dict:
     st = res.stages
     per = {k: 1e3 * v / n for k, v in st.items()}
@@ -141,6 +156,9 @@ def main() -> None:
         floor, n = floor_seconds(syn, drives[0])
         wall, res, cpu = timed_build(syn, work / "s1", drives[:1])
         rows.append(stage_row("synthetic 1242x375 -> 832x256", res[0], wall, floor, n, cpu))
+        with format2_codecs():
+            wall, res, cpu = timed_build(syn, work / "s2", drives[:1])
+        rows.append(stage_row("  the same, format 2 (no chunk crc32c)", res[0], wall, floor, n, cpu))
         w1, _, _ = timed_build(syn, work / "w1", drives, workers=1)
         w2, _, _ = timed_build(syn, work / "w2", drives, workers=2)
         speed.append(

@@ -21,7 +21,8 @@ Machines: the ``kitti_real`` group and its labels are the same on any machine (`
 checks them, and that every array decodes to the values the 0.1 code wrote: ``kitti_real_values``). The
 synthetic groups (and the trajectories trained on them) depend on the CPU through open3d's ray casting:
 compare them on the machine that recorded them, or ``--record`` on yours first. The recorded file was
-written on an AMD EPYC 2-core machine with shard format 2.
+written on an AMD EPYC 2-core machine with shard format 3 (re-recorded deliberately for the per-chunk
+crc32c; the trajectories trained on the stores did not change).
 """
 
 from __future__ import annotations

@@ -1,14 +1,15 @@
 """Codec choice per shard array, by measurement: write ms/frame, read ms/window, bytes/frame.
 
-    python benchmarks/codecs.py [--real-root ../shared/real_data/kitti_raw_sample] [--frames 64]
+    python benchmarks/shard_codecs.py [--real-root ../shared/real_data/kitti_raw_sample] [--frames 64]
 
 Data: the 20 real frames of drive 0052 built to 832x256 (uint8 RGB ``image``, sparse float32
 ``lidar_depth``) and a dense float32 ``pseudo_depth`` made from them the way a network's output looks
 (LIDAR filled by dilation, then smoothed: every float carries full mantissa noise), cycled to ``--frames``
 frames (one 64-frame shard file). Each candidate writes the arrays with zarr's default writer (one shard per
 array) and reads random 5-frame windows back through zarr and through the direct reader the trainer uses
-(``selfodom_data.shards.frame_files``). Single thread; best of 3. Then the write path of one frame, split
-into the codec and the writer around it, for format 1 and format 2.
+(``selfodom_data.shards.frame_files``). Single thread; best of 3. Then the per-chunk checksum of format 3
+(crc32c codec against zstd's frame checksum), and the write path of one frame, split into the codec and
+the writer around it, for formats 1, 2 and 3.
 """
 
 from __future__ import annotations
@@ -42,6 +43,12 @@ def _format2(name: str, shape: tuple[int, ...], dtype: str):
     return compressor(name, shape, dtype)
 
 
+def _format3(name: str, shape: tuple[int, ...], dtype: str):
+    from selfodom_data.shards.schema import compressors
+
+    return compressors(name, shape, dtype)
+
+
 CANDIDATES = {
     "zstd 3 (format 1)": lambda *a: ZstdCodec(level=3),
     "zstd 1": lambda *a: ZstdCodec(level=1),
@@ -52,7 +59,8 @@ CANDIDATES = {
     "blosc zstd 1 bit-shuffle": _blosc("zstd", 1, "bitshuffle"),
     "blosc zstd 1 bit-shuffle, 1 block": _blosc("zstd", 1, "bitshuffle", True),
     "blosc zstd 3 bit-shuffle, 1 block": _blosc("zstd", 3, "bitshuffle", True),
-    "**format 2 choice**": _format2,
+    "format 2 choice": _format2,
+    "**format 3 (format 2 + crc32c per chunk)**": _format3,
 }
 
 
@@ -135,16 +143,19 @@ def write_paths(arrays: dict[str, np.ndarray], work: Path, reps: int = 3) -> lis
     import numcodecs
 
     from selfodom_data.shards.frame_files import FrameStreamWriter, _numcodec, frame_layout
-    from selfodom_data.shards.schema import WRITE_PIPELINE, chunking, compressor
+    from selfodom_data.shards.schema import WRITE_PIPELINE, chunking, compressor, compressors
 
     names = ("image", "lidar_depth")
     n = len(arrays["image"])
 
     def v1(name: str, shape: tuple[int, ...], dtype: str):
-        return ZstdCodec(level=3)
+        return (ZstdCodec(level=3),)
 
     def choose2(name: str, shape: tuple[int, ...], dtype: str):
-        return compressor(name, shape, dtype)
+        return (compressor(name, shape, dtype),)
+
+    def choose3(name: str, shape: tuple[int, ...], dtype: str):
+        return compressors(name, shape, dtype)
 
     def best(fn) -> float:
         out = float("inf")
@@ -155,8 +166,18 @@ def write_paths(arrays: dict[str, np.ndarray], work: Path, reps: int = 3) -> lis
         return 1e3 * out / n
 
     def codec_only(choose) -> float:
-        cs = {k: _numcodec(choose(k, arrays[k].shape, str(arrays[k].dtype))) for k in names}
-        return best(lambda: [cs[k].encode(np.ascontiguousarray(f)) for k in names for f in arrays[k]])
+        import google_crc32c
+
+        def run() -> None:
+            for k in names:
+                chain = choose(k, arrays[k].shape, str(arrays[k].dtype))
+                c = _numcodec(chain[0])
+                for f in arrays[k]:
+                    data = c.encode(np.ascontiguousarray(f))
+                    if len(chain) > 1:
+                        google_crc32c.value(data)
+
+        return best(run)
 
     def make(choose, tag: str) -> dict[str, zarr.Array]:
         p = work / f"w_{tag}.zarr"
@@ -198,7 +219,8 @@ def write_paths(arrays: dict[str, np.ndarray], work: Path, reps: int = 3) -> lis
 
     numcodecs.blosc.use_threads = False
     rows = []
-    for fmt, choose in (("1 (zstd 3)", v1), ("2 (per-array codecs)", choose2)):
+    formats = (("1 (zstd 3)", v1), ("2 (per-array codecs)", choose2), ("3 (2 + crc32c per chunk)", choose3))
+    for fmt, choose in formats:
         c = codec_only(choose)
         z = zarr_write(choose, f"z{fmt[0]}")
         st = stream_write(choose, f"s{fmt[0]}")
@@ -215,6 +237,80 @@ def write_paths(arrays: dict[str, np.ndarray], work: Path, reps: int = 3) -> lis
     return rows
 
 
+def checksum_costs(arrays: dict[str, np.ndarray], work: Path, reps: int = 3) -> list[dict]:
+    """The per-chunk checksum of format 3, by measurement: zarr's ``crc32c`` codec after the compressor
+    against zstd's frame checksum (xxhash64 of the decompressed frame, checked by zstd itself). Streaming
+    writer ms/frame, direct reader ms per 5-frame window (checksum verified), KB/frame; one thread."""
+    import numcodecs
+
+    from selfodom_data.shards.frame_files import FrameReader, FrameStreamWriter, _numcodec, frame_layout
+    from selfodom_data.shards.schema import WRITE_PIPELINE, chunking, compressor
+
+    numcodecs.blosc.use_threads = False
+    rows = []
+    for kind, data in arrays.items():
+        base = compressor(kind, data.shape, str(data.dtype))
+        level = 3 if kind == "lidar_depth" else 1
+        cands = {
+            "format 2 codec, no checksum": (base,),
+            "format 2 codec + crc32c (format 3)": (base, zarr.codecs.Crc32cCodec()),
+            f"zstd {level}, no checksum": (ZstdCodec(level=level),),
+            f"zstd {level} + frame checksum": (ZstdCodec(level=level, checksum=True),),
+        }
+        for label, chain in cands.items():
+            best_w = best_r = float("inf")
+            rng = np.random.default_rng(0)
+            for r in range(reps):
+                p = work / f"ck{r}.zarr"
+                shutil.rmtree(p, ignore_errors=True)
+                g = zarr.open_group(p, mode="w", zarr_format=3)
+                with zarr.config.set({"codec_pipeline.path": WRITE_PIPELINE}):
+                    a = g.create_array(
+                        name="x",
+                        shape=data.shape,
+                        dtype=data.dtype,
+                        compressors=chain,
+                        fill_value=0,
+                        **chunking(kind, data.shape),
+                    )
+                w = FrameStreamWriter(frame_layout(a, p / "x"))
+                t = time.perf_counter()
+                for i in range(len(data)):
+                    w.put(i, data[i])
+                w.close()
+                best_w = min(best_w, time.perf_counter() - t)
+                a = zarr.open_array(p / "x", mode="r")
+                reader = FrameReader(frame_layout(a, p / "x"))
+                starts = rng.integers(0, len(data) - 5, 16)
+                t = time.perf_counter()
+                for s0 in starts:
+                    reader.read(s0, s0 + 5)
+                best_r = min(best_r, (time.perf_counter() - t) / len(starts))
+            size = sum(f.stat().st_size for f in (work / "ck0.zarr" / "x" / "c").rglob("*") if f.is_file())
+            crc_us = float("nan")
+            if len(chain) > 1:  # the crc32c alone, over the compressed chunks (what the codec adds)
+                import google_crc32c
+
+                chunks = [bytes(_numcodec(chain[0]).encode(np.ascontiguousarray(f))) for f in data]
+                crc_us = float("inf")
+                for _ in range(reps):
+                    t = time.perf_counter()
+                    for c in chunks:
+                        google_crc32c.value(c)
+                    crc_us = min(crc_us, 1e6 * (time.perf_counter() - t) / len(chunks))
+            rows.append(
+                {
+                    "array": kind,
+                    "codec": label,
+                    "write ms/frame (streaming)": 1e3 * best_w / len(data),
+                    "read ms/window (direct)": 1e3 * best_r,
+                    "KB/frame": size / len(data) / 1024,
+                    "crc32c alone us/frame": crc_us,
+                }
+            )
+    return rows
+
+
 def zarrs_reproducible(data: np.ndarray, work: Path, runs: int = 3) -> str:
     """Whether the ``zarrs`` pipeline writes the same shard bytes every time (it does not: chunk order)."""
     import hashlib
@@ -223,7 +319,7 @@ def zarrs_reproducible(data: np.ndarray, work: Path, runs: int = 3) -> str:
         import zarrs  # noqa: F401
     except ImportError:
         return "zarrs not installed"
-    from selfodom_data.shards.schema import WRITE_PIPELINE, chunking, compressor
+    from selfodom_data.shards.schema import WRITE_PIPELINE, chunking, compressors
 
     digests = []
     for pipe in [WRITE_PIPELINE] + ["zarrs.ZarrsCodecPipeline"] * runs:
@@ -235,7 +331,7 @@ def zarrs_reproducible(data: np.ndarray, work: Path, runs: int = 3) -> str:
                 name="x",
                 shape=data.shape,
                 dtype=data.dtype,
-                compressors=compressor("image", data.shape, str(data.dtype)),
+                compressors=compressors("image", data.shape, str(data.dtype)),
                 fill_value=0,
                 **chunking("image", data.shape),
             )
@@ -273,6 +369,13 @@ def main() -> None:
                 )
                 cells = (f"{v:.2f}" if isinstance(v, float) else str(v) for v in r.values())
                 print("| " + " | ".join(cells) + " |")
+        rows = checksum_costs(arrays, work)
+        print("\nPer-chunk checksum: crc32c codec vs zstd frame checksum (streaming writer, direct reader)\n")
+        print("| " + " | ".join(rows[0]) + " |")
+        print("|" + "---|" * len(rows[0]))
+        for r in rows:
+            cells = (f"{v:.2f}" if isinstance(v, float) else str(v) for v in r.values())
+            print("| " + " | ".join(cells) + " |")
         repro = zarrs_reproducible(arrays["image"], work)
         print(f"\nByte reproducibility of the writers (image shard): {repro}")
         rows = write_paths(arrays, work)

@@ -26,8 +26,17 @@ app = typer.Typer(
 
 
 def _fail(msg: str, code: int = 1) -> NoReturn:
-    typer.secho(f"error: {msg}", fg=typer.colors.RED, err=True)
+    typer.secho(f"error: {one_line(msg)}", fg=typer.colors.RED, err=True)
     raise typer.Exit(code)
+
+
+def one_line(msg: str) -> str:
+    """The original message of an error re-raised from a DataLoader worker (torch wraps it in "Caught X in
+    DataLoader worker process 0. Original Traceback ..."), else ``msg`` itself."""
+    lines = msg.strip().splitlines()
+    if len(lines) > 1 and lines[0].startswith("Caught ") and "Original Traceback" in msg:
+        return lines[-1].split(": ", 1)[-1]
+    return msg
 
 
 @app.command()

@@ -11,7 +11,7 @@ import zarr
 from synthetic_shards import make_shards
 from zarr.codecs import ZstdCodec
 
-from selfodom_data.shards import ShardStore
+from selfodom_data.shards import ShardError, ShardStore
 from selfodom_data.shards.frame_files import FrameReader, FrameStreamWriter, frame_layout
 from selfodom_data.shards.schema import WRITE_PIPELINE, chunking, create_array
 
@@ -116,14 +116,16 @@ def test_corrupt_shard_index_names_the_file(tmp_path):
     raw = bytearray(f.read_bytes())
     raw[-10] ^= 0xFF
     f.write_bytes(bytes(raw))
-    with pytest.raises(OSError, match=r"c/0/0/0: shard index checksum mismatch"):
+    with pytest.raises(
+        ShardError, match=r"lidar_depth frames 0\.\.7: shard index checksum mismatch in lidar_depth/c/0/0/0"
+    ):
         FrameReader(frame_layout(a, tmp_path / "g" / "lidar_depth")).read(0, 3)
 
 
 def test_store_frames_takes_the_direct_path(tmp_path):
     make_shards(tmp_path, {"s0": "train"}, n_frames=12, height=8, width=16)
     st = ShardStore(next(tmp_path.glob("*/*.zarr")))
-    assert int(st.attrs["format_version"]) == 2
+    assert int(st.attrs["format_version"]) == 3
     for name in ("image", "lidar_depth", "labels/pseudo_depth"):
         assert st._readers.get(name) is None
         assert np.array_equal(st.frames(name, 2, 9), st.array(name)[2:9])
@@ -141,7 +143,7 @@ def test_format_1_stores_still_read_the_same(tmp_path, monkeypatch):
     from selfodom_model.training.data import WindowDataset
 
     make_shards(tmp_path / "v2", {"s0": "train"}, n_frames=9, height=8, width=16)
-    monkeypatch.setattr(schema, "compressor", lambda *a: ZstdCodec(level=3))
+    monkeypatch.setattr(schema, "compressors", lambda *a: (ZstdCodec(level=3),))
     monkeypatch.setattr(writer, "FORMAT_VERSION", 1)
     make_shards(tmp_path / "v1", {"s0": "train"}, n_frames=9, height=8, width=16)
     monkeypatch.undo()

@@ -1,4 +1,4 @@
-"""THE CONTRACT between the data and model wings: shard format v2 (see ``docs/shard_format.md``).
+"""THE CONTRACT between the data and model wings: shard format v3 (see ``docs/shard_format.md``).
 
 Layout::
 
@@ -15,9 +15,9 @@ atomically.
 Modules: :mod:`.schema` (names, dtypes, encoding), :mod:`.writer`, :mod:`.reader`, :mod:`.index`,
 :mod:`.labels` (the labels group), :mod:`.windows`, :mod:`.files` (atomic writes), :mod:`.leakage` (the
 split-leakage guard), :mod:`.split_ranges` (the manifest's split ranges recorded for the trainer),
-:mod:`.frame_files` (per-frame arrays written and read straight from zarr's shard files). This package
-imports only numpy, zarr and zarr's own codec libraries (numcodecs, google-crc32c), so the trainer can
-use it.
+:mod:`.frame_files` (per-frame arrays written and read straight from zarr's shard files), :mod:`.verify`
+(every store and chunk checked). This package imports only numpy,
+zarr and zarr's own codec libraries (numcodecs, google-crc32c), so the trainer can use it.
 """
 
 from .files import atomic_write_text
@@ -34,17 +34,20 @@ from .schema import (
     LABEL_ARRAYS,
     LABELS_GROUP,
     REQUIRED_ATTRS,
+    CorruptChunkError,
     ShardError,
     enable_zarrs,
     store_path,
     toolkit_version,
 )
 from .split_ranges import SPLIT_RANGES_NAME, read_split_ranges, write_split_ranges
+from .verify import Problem, VerifyResult, verify_shards
 from .windows import compute_window_starts, compute_window_starts_by_time
 from .writer import ShardWriter, remove_partials
 
 __all__ = [
     "ARRAYS",
+    "CorruptChunkError",
     "FORMAT",
     "FORMAT_VERSION",
     "FRAMES_PER_SHARD",
@@ -80,5 +83,8 @@ __all__ = [
     "select_stores",
     "store_path",
     "toolkit_version",
+    "verify_shards",
+    "Problem",
+    "VerifyResult",
     "write_split_ranges",
 ]

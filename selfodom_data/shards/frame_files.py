@@ -6,15 +6,19 @@ file is, in zarr 3's layout (``index_location: end``)::
 
     chunk_0 bytes | chunk_1 bytes | ... | index: (frames, 2) uint64 little-endian (offset, nbytes) | crc32c
 
-with chunks in frame order, a frame equal to the fill value (0) not stored (offset = nbytes = 2**64 - 1),
-and a shard with no stored frame not written at all. :class:`FrameStreamWriter` writes the same bytes as
-zarr's own writer (a test compares them) while frames arrive: each frame is compressed when it is handed
-over, and a shard file is written as soon as its last frame is in, so a build never waits for a final
-64-frame block to compress. :class:`FrameReader` reads frames with one file read and one decode per frame,
-without zarr's per-call machinery (about 1 ms per chunk in zarr-python).
+where each chunk is the compressed frame followed, in format 3, by the little-endian crc32c of the
+compressed bytes (zarr's ``crc32c`` codec), with chunks in frame order, a frame equal to the fill value
+(0) not stored (offset = nbytes = 2**64 - 1), and a shard with no stored frame not written at all.
+:class:`FrameStreamWriter` writes the same bytes as zarr's own writer (a test compares them) while frames
+arrive: each frame is compressed when it is handed over, and a shard file is written as soon as its last
+frame is in, so a build never waits for a final 64-frame block to compress. :class:`FrameReader` reads
+frames with one file read and one decode per frame, without zarr's per-call machinery (about 1 ms per
+chunk in zarr-python).
 
 Both refuse arrays whose metadata is not this layout (:func:`frame_layout` returns None); callers then use
-zarr, which reads every layout, including format v1 stores.
+zarr, which reads every layout. Formats 1 and 2 (no chunk checksum) have this layout too: they are read
+the same way, and a chunk that does not decode to one frame's bytes is reported like a checksum mismatch
+(:class:`~.schema.CorruptChunkError`, one line naming store, array and frame).
 """
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ import numcodecs
 import numpy as np
 import zarr
 
+from .schema import CorruptChunkError
+
 EMPTY = np.uint64(2**64 - 1)
 
 
@@ -41,12 +47,52 @@ class FrameLayout:
     dtype: np.dtype
     frames_per_shard: int
     codec: Any  # a numcodecs codec (Zstd or Blosc) configured as the array's metadata says
+    checksum: bool = False  # every chunk ends with the crc32c of its compressed bytes (format 3)
 
     def shard_file(self, s: int) -> Path:
         return self.path.joinpath("c", str(s), *(["0"] * (len(self.shape) - 1)))
 
     def frames_in(self, s: int) -> int:
         return min(self.frames_per_shard, self.shape[0] - s * self.frames_per_shard)
+
+    @property
+    def store(self) -> Path:
+        """The sequence store holding the array (the nearest ``*.zarr`` folder above it)."""
+        return next((p for p in self.path.parents if ".zarr" in p.name), self.path.parent)
+
+    @property
+    def name(self) -> str:
+        """The array's path inside its store (``image``, ``labels/pseudo_depth``)."""
+        return self.path.relative_to(self.store).as_posix()
+
+    def encode(self, frame: np.ndarray) -> bytes:
+        """One frame's chunk bytes: compressed, plus its crc32c when the layout has one (zarr's bytes)."""
+        data = bytes(self.codec.encode(frame))
+        return data + _crc32c(data) if self.checksum else data
+
+    def decode(self, chunk: bytes, k: int) -> np.ndarray:
+        """Frame ``k`` from its chunk bytes; a checksum mismatch or a chunk that does not decode to one
+        frame raises :class:`~.schema.CorruptChunkError` naming store, array and frame."""
+        if self.checksum:
+            if len(chunk) < 4 or _crc32c(chunk[:-4]) != chunk[-4:]:
+                raise self.corrupt(k, "chunk checksum mismatch")
+            chunk = chunk[:-4]
+        try:
+            raw = self.codec.decode(chunk)
+        except Exception as e:  # noqa: BLE001 - blosc/zstd raise RuntimeError/ValueError on bad input
+            raise self.corrupt(k, f"chunk does not decode ({type(e).__name__})") from None
+        view = np.frombuffer(raw, dtype=self.dtype)
+        if view.size != int(np.prod(self.shape[1:])):
+            raise self.corrupt(k, f"chunk decodes to {view.nbytes} bytes, not one frame")
+        return view.reshape(self.shape[1:])
+
+    def corrupt(self, k: int, what: str) -> CorruptChunkError:
+        s = k // self.frames_per_shard
+        where = self.shard_file(s).relative_to(self.store).as_posix()
+        return CorruptChunkError(
+            f"{self.store}: {self.name} frame {k}: {what} (shard file {where}); "
+            f"`selfodom-data verify` lists every damaged chunk"
+        )
 
 
 def _numcodec(codec: Any) -> Any | None:
@@ -81,7 +127,9 @@ def frame_layout(array: zarr.Array, path: str | Path) -> FrameLayout | None:
         return None
     index = [c.to_dict()["name"] for c in sh.index_codecs]
     inner = list(sh.codecs)
-    if index != ["bytes", "crc32c"] or len(inner) != 2 or inner[0].to_dict()["name"] != "bytes":
+    names = [c.to_dict()["name"] for c in inner]
+    checksum = names[2:] == ["crc32c"]
+    if index != ["bytes", "crc32c"] or len(inner) != 2 + checksum or names[0] != "bytes":
         return None
     endian = getattr(inner[0], "endian", None)
     dtype = np.dtype(str(array.dtype))
@@ -97,13 +145,14 @@ def frame_layout(array: zarr.Array, path: str | Path) -> FrameLayout | None:
     per = int(m.chunk_grid.chunk_shape[0])
     if tuple(m.chunk_grid.chunk_shape[1:]) != shape[1:]:
         return None
-    return FrameLayout(Path(path), shape, dtype.newbyteorder("<"), per, codec)
+    return FrameLayout(Path(path), shape, dtype.newbyteorder("<"), per, codec, checksum)
 
 
 def _crc32c(data: bytes) -> bytes:
+    """The 4 little-endian bytes of the crc32c of ``data`` (zarr's ``crc32c`` codec and shard index)."""
     import google_crc32c
 
-    return np.uint32(google_crc32c.value(data)).tobytes()
+    return np.array(google_crc32c.value(data), dtype="<u4").tobytes()
 
 
 class FrameStreamWriter:
@@ -127,7 +176,7 @@ class FrameStreamWriter:
         a = np.ascontiguousarray(frame, dtype=lay.dtype)
         if a.shape != lay.shape[1:]:
             raise ValueError(f"{lay.path}: frame shape {a.shape}, expected {lay.shape[1:]}")
-        data = None if not np.any(a != 0) else bytes(lay.codec.encode(a))
+        data = None if not np.any(a != 0) else lay.encode(a)
         s, i = divmod(k, lay.frames_per_shard)
         with self._lock:  # bookkeeping and file writes under one lock; the compression above runs in parallel
             if s in self._done:  # a rewrite of a flushed shard: reopen it with its stored chunks
@@ -143,7 +192,7 @@ class FrameStreamWriter:
         if not path.exists():
             return {i: None for i in range(self.layout.frames_in(s))}
         buf = path.read_bytes()
-        index = _parse_index(buf, self.layout.frames_per_shard, path)
+        index = parse_index(buf, self.layout, s)
         return {
             i: None if off == EMPTY else buf[int(off) : int(off) + int(nb)]
             for i, (off, nb) in enumerate(index[: self.layout.frames_in(s)])
@@ -184,14 +233,27 @@ class FrameStreamWriter:
                 self._flush(s)
 
 
-def _parse_index(buf: bytes, per: int, path: Path) -> np.ndarray:
-    n = per * 16
-    if len(buf) < n + 4:
-        raise OSError(f"{path}: shard file of {len(buf)} bytes is shorter than its index")
-    raw = buf[-n - 4 : -4]
+def index_nbytes(layout: FrameLayout) -> int:
+    """Bytes of a shard file's index and its crc32c (at the end of the file)."""
+    return layout.frames_per_shard * 16 + 4
+
+
+def parse_index(buf: bytes, layout: FrameLayout, s: int) -> np.ndarray:
+    """The (frames, 2) offset/length index of shard ``s`` from the end of ``buf`` (the file or its tail);
+    a short file, an index checksum mismatch or an entry outside the file raises
+    :class:`~.schema.CorruptChunkError` naming store, array and the shard's frames."""
+    per, n = layout.frames_per_shard, index_nbytes(layout)
+    path = layout.shard_file(s)
+    first, last = s * per, s * per + layout.frames_in(s) - 1
+    where = f"{layout.store}: {layout.name} frames {first}..{last}"
+    rel = path.relative_to(layout.store).as_posix()
+    if len(buf) < n:
+        raise CorruptChunkError(f"{where}: shard file {rel} of {len(buf)} bytes is shorter than its index")
+    raw = buf[-n:-4]
     if _crc32c(raw) != buf[-4:]:
-        raise OSError(f"{path}: shard index checksum mismatch (corrupt file)")
-    return np.frombuffer(raw, dtype="<u8").reshape(per, 2)
+        raise CorruptChunkError(f"{where}: shard index checksum mismatch in {rel} (corrupt file)")
+    index = np.frombuffer(raw, dtype="<u8").reshape(per, 2)
+    return index
 
 
 class FrameReader:
@@ -211,18 +273,25 @@ class FrameReader:
             if not path.exists():
                 self._index[s] = None
             else:
-                per = self.layout.frames_per_shard
                 with open(path, "rb") as f:
-                    f.seek(-(per * 16 + 4), os.SEEK_END)
+                    size = f.seek(0, os.SEEK_END)
+                    f.seek(max(0, size - index_nbytes(self.layout)))
                     tail = f.read()
-                self._index[s] = _parse_index(tail, per, path)
+                index = parse_index(tail, self.layout, s)
+                used = index[index[:, 0] != EMPTY]
+                if len(used) and int((used[:, 0] + used[:, 1]).max()) > size - index_nbytes(self.layout):
+                    raise CorruptChunkError(
+                        f"{self.layout.store}: {self.layout.name}: shard file "
+                        f"{path.relative_to(self.layout.store).as_posix()} is shorter than its index says"
+                    )
+                self._index[s] = index
         return self._index[s]
 
     def read(self, start: int, stop: int) -> np.ndarray:
         lay = self.layout
         start, stop = max(0, int(start)), min(lay.shape[0], int(stop))
         out = np.zeros((max(stop - start, 0), *lay.shape[1:]), dtype=lay.dtype)
-        per, nbytes = lay.frames_per_shard, out[0].nbytes if len(out) else 0
+        per = lay.frames_per_shard
         handle: tuple[int, Any] | None = None
         try:
             for k in range(start, stop):
@@ -237,13 +306,7 @@ class FrameReader:
                 off, nb = (int(v) for v in index[i])
                 f = handle[1]
                 f.seek(off)
-                raw = lay.codec.decode(f.read(nb))
-                view = np.frombuffer(raw, dtype=lay.dtype)
-                if view.nbytes != nbytes:
-                    raise OSError(
-                        f"{lay.shard_file(s)}: frame {k} decodes to {view.nbytes} bytes, not {nbytes}"
-                    )
-                out[k - start] = view.reshape(lay.shape[1:])
+                out[k - start] = lay.decode(f.read(nb), k)
         finally:
             if handle is not None:
                 handle[1].close()

@@ -9,7 +9,16 @@ import numpy as np
 import zarr
 
 from .frame_files import FrameReader, frame_layout
-from .schema import FORMAT, FORMAT_VERSION, FRAMES_PER_SHARD, LABELS_GROUP, READ_VERSIONS, ShardError
+from .schema import (
+    FORMAT,
+    FORMAT_VERSION,
+    FRAMES_PER_SHARD,
+    LABELS_GROUP,
+    PER_FRAME_IMAGES,
+    READ_VERSIONS,
+    CorruptChunkError,
+    ShardError,
+)
 
 
 class ShardStore:
@@ -37,6 +46,7 @@ class ShardStore:
             )
         self._cache: dict[str, zarr.Array] = {}
         self._readers: dict[str, FrameReader | None] = {}
+        self._whole: dict[str, np.ndarray] = {}
 
     def __getstate__(self) -> dict[str, Any]:
         return {"path": self.path}
@@ -84,12 +94,36 @@ class ShardStore:
             self._readers[name] = FrameReader(lay) if lay is not None else None
         reader = self._readers[name]
         if reader is None:
-            return np.asarray(self.array(name)[start:stop])
+            return self.read(name, slice(start, stop))
         return reader.read(start, stop)
+
+    def read(self, name: str, sel: Any = Ellipsis) -> np.ndarray:
+        """``array(name)[sel]`` through zarr; a chunk that fails its crc32c (format 3) or does not decode
+        raises :class:`~.schema.CorruptChunkError` naming the store, the array and the frames.
+
+        Arrays other than the per-frame images are read whole once and kept (they are small, and a
+        complete store never changes): the ``zarrs`` pipeline does not check the crc32c of a chunk it
+        decodes only in part, so a slice of a whole read is the checked way."""
+        per_frame = name.rsplit("/", 1)[-1] in PER_FRAME_IMAGES
+        if not per_frame and name in self._whole:
+            return self._whole[name][sel]
+        try:
+            if per_frame:
+                return np.asarray(self.array(name)[sel])
+            self._whole[name] = np.asarray(self.array(name)[...])
+            return self._whole[name][sel]
+        except (ValueError, RuntimeError) as e:
+            if isinstance(e, ShardError):
+                raise
+            rows = "" if not isinstance(sel, slice) else f" frames {sel.start}..{(sel.stop or 0) - 1}"
+            what = "chunk checksum mismatch" if "checksum" in str(e) else f"chunk does not decode ({e})"
+            raise CorruptChunkError(
+                f"{self.path}: {name}{rows}: {what}; `selfodom-data verify` lists every damaged chunk"
+            ) from None
 
     def __getitem__(self, name: str) -> np.ndarray:
         """The whole array ``name`` as numpy (``labels/eps`` style paths reach the labels group)."""
-        return self.array(name)[...]
+        return self.read(name)
 
     @property
     def intrinsics(self) -> np.ndarray:
@@ -127,17 +161,17 @@ class ShardStore:
         sl, isl = slice(start, start + n), slice(start, start + n - 1)
         out = {
             "image": self.frames("image", start, start + n),
-            "timestamp": self.array("timestamp")[sl],
+            "timestamp": self.read("timestamp", sl),
             "lidar_depth": self.frames("lidar_depth", start, start + n),
-            "pose": self.array("pose")[sl],
-            "imu": self.array("imu")[isl],
-            "imu_timestamp": self.array("imu_timestamp")[isl],
-            "imu_valid": self.array("imu_valid")[isl],
+            "pose": self.read("pose", sl),
+            "imu": self.read("imu", isl),
+            "imu_timestamp": self.read("imu_timestamp", isl),
+            "imu_valid": self.read("imu_valid", isl),
         }
         if with_labels:
             self.label("pseudo_depth")  # the "no labels" error
             out["pseudo_depth"] = self.frames(f"{LABELS_GROUP}/pseudo_depth", start, start + n)
-            out["eps"] = self.label("eps")[sl]
+            out["eps"] = self.read(f"{LABELS_GROUP}/eps", sl)
         return out
 
 

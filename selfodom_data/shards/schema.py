@@ -1,4 +1,4 @@
-"""Shard format v2: names, dtypes, shapes, attributes and on-disk encoding (see ``docs/shard_format.md``).
+"""Shard format v3: names, dtypes, shapes, attributes and on-disk encoding (see ``docs/shard_format.md``).
 
 Layout::
 
@@ -15,13 +15,15 @@ from typing import Any
 
 import numpy as np
 import zarr
-from zarr.codecs import BloscCodec, ZstdCodec
+from zarr.codecs import BloscCodec, Crc32cCodec, ZstdCodec
 
 FORMAT = "selfodom-shard"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 # v1 (toolkit 0.1): every array zstd level 3. v2: the per-array codecs of :func:`compressor` (the layout,
-# names, dtypes and attributes are unchanged, and zarr reads either from the metadata).
-READ_VERSIONS = (1, 2)
+# names, dtypes and attributes are unchanged, and zarr reads either from the metadata). v3: v2 + a crc32c
+# of every compressed chunk (zarr v3's ``crc32c`` codec after the compressor), checked on every read.
+READ_VERSIONS = (1, 2, 3)
+CHECKSUM_VERSIONS = (3,)  # formats whose every chunk carries a crc32c
 INDEX_NAME = "index.json"
 FRAMES_PER_SHARD = 64
 LABELS_GROUP = "labels"
@@ -82,6 +84,11 @@ class ShardError(RuntimeError):
     """A shard store or index is missing, incomplete or not of the expected format."""
 
 
+class CorruptChunkError(ShardError):
+    """A chunk (or a shard file's index) fails its checksum or does not decode; the one-line message names
+    the store, the array and the frame(s)."""
+
+
 def toolkit_version() -> str:
     """The installed selfodom version (recorded in every store)."""
     from selfodom_data import __version__
@@ -133,6 +140,12 @@ def compressor(name: str, shape: tuple[int, ...], dtype: str) -> BloscCodec | Zs
     return ZstdCodec(level=3)
 
 
+def compressors(name: str, shape: tuple[int, ...], dtype: str) -> tuple[Any, ...]:
+    """The bytes-to-bytes codecs of array ``name``: its :func:`compressor`, then a crc32c of the compressed
+    chunk (format 3; chosen over zstd's frame checksum by measurement, docs/shard_format.md)."""
+    return (compressor(name, shape, dtype), Crc32cCodec())
+
+
 def create_array(group: zarr.Group, name: str, shape: tuple[int, ...], dtype: str) -> zarr.Array:
     """Create array ``name`` with the format's codecs and chunking (written by the default pipeline)."""
     with zarr.config.set({"codec_pipeline.path": WRITE_PIPELINE}):
@@ -140,7 +153,7 @@ def create_array(group: zarr.Group, name: str, shape: tuple[int, ...], dtype: st
             name=name,
             shape=shape,
             dtype=dtype,
-            compressors=compressor(name, shape, dtype),
+            compressors=compressors(name, shape, dtype),
             fill_value=0,
             **chunking(name, shape),
         )
