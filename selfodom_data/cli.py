@@ -30,9 +30,20 @@ app.add_typer(synth_app, name="synth")
 def main(
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Log debug messages."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Log warnings and errors only."),
+    wait_lock: float | None = typer.Option(
+        None,
+        "--wait-lock",
+        envvar="SELFODOM_LOCK_WAIT",
+        help="Seconds a writer (build, label) waits for another writer of the same SHARDS root "
+        "(inf: for ever; default 0: exit with a line naming it).",
+    ),
 ) -> None:
     """SelfOdom data toolkit: raw datasets -> zarr shards with metric pseudo labels."""
     configure_logging(verbose, quiet)
+    if wait_lock is not None:
+        import os
+
+        os.environ["SELFODOM_LOCK_WAIT"] = str(wait_lock)  # read by selfodom_data.shards.lock
 
 
 def configure_logging(verbose: bool = False, quiet: bool = False) -> None:

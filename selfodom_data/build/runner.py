@@ -31,6 +31,7 @@ from selfodom_data.shards import (
     ShardStore,
     read_index,
     rebuild_index,
+    root_lock,
     store_path,
     write_split_ranges,
 )
@@ -203,56 +204,59 @@ def run_build(
     """
     check_build_leakage(jobs, out, reference=leakage_reference, allow=allow_leakage)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    write_split_ranges(out, leakage_reference)  # the trainer's guard reads the manifest's ranges here
-    rebuild_index(out)  # repairs an index left stale by a crash between store rename and index write
-    results: dict[int, SequenceResult] = {}
-    todo: list[int] = []
-    for i, j in enumerate(jobs):
-        st = None if overwrite else complete_store(j)
-        if st is not None:
-            results[i] = describe_fn(j, st)
-            results[i].status = "skipped"
-            results[i].warnings.insert(0, "already complete (use --overwrite to rebuild)")
-        else:
-            todo.append(i)
-    workers = max(1, min(int(workers), len(todo) or 1))
-    import multiprocessing as mp
+    with root_lock(out):  # one writer per SHARDS root (selfodom_data.shards.lock); readers never wait
+        out.mkdir(parents=True, exist_ok=True)
+        write_split_ranges(out, leakage_reference)  # the trainer's guard reads the manifest's ranges here
+        rebuild_index(out)  # repairs an index left stale by a crash between store rename and index write
+        results: dict[int, SequenceResult] = {}
+        todo: list[int] = []
+        for i, j in enumerate(jobs):
+            st = None if overwrite else complete_store(j)
+            if st is not None:
+                results[i] = describe_fn(j, st)
+                results[i].status = "skipped"
+                results[i].warnings.insert(0, "already complete (use --overwrite to rebuild)")
+            else:
+                todo.append(i)
+        workers = max(1, min(int(workers), len(todo) or 1))
+        import multiprocessing as mp
 
-    ctx = mp.get_context("spawn")
-    with ProgressHub(enabled=progress, unit="frame", processes=workers > 1, context=ctx) as hub:
-        if workers == 1:
-            for i in todo:
-                results[i] = run_job(build_fn, jobs[i], hub.reporter(jobs[i].sequence))
-        else:
-            from concurrent.futures import ProcessPoolExecutor
+        ctx = mp.get_context("spawn")
+        with ProgressHub(enabled=progress, unit="frame", processes=workers > 1, context=ctx) as hub:
+            if workers == 1:
+                for i in todo:
+                    results[i] = run_job(build_fn, jobs[i], hub.reporter(jobs[i].sequence))
+            else:
+                from concurrent.futures import ProcessPoolExecutor
 
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init) as ex:
-                futs = {
-                    i: ex.submit(run_job, build_fn, jobs[i], hub.reporter(jobs[i].sequence)) for i in todo
-                }
-                for i, fut in futs.items():
-                    results[i] = fut.result()
-    rebuild_index(out)  # parallel commits may race on index.json; the final scan is authoritative
-    ordered = [results[i] for i in range(len(jobs))]
-    if depth_model is not None:
-        label_results(ordered, depth_model, overwrite=overwrite, progress=progress, **(label_kwargs or {}))
-    cols = [*COMMON_COLUMNS, *columns, *TAIL_COLUMNS]
-    notes = [x for r in ordered for x in r.notes()]
-    if summary:
-        print_summary([r.row() for r in ordered], cols, title=f"{title} -> {out}", notes=notes)
-    else:
-        for n in notes:
-            log.info(n)
-    failed = [r for r in ordered if r.status == "failed"]
-    if len(failed) == 1:
-        raise failed[0].exception or BuildError(f"sequence {failed[0].sequence}: {failed[0].error}")
-    if failed:
-        raise BuildError(
-            f"{len(failed)} of {len(ordered)} sequences failed: "
-            + "; ".join(f"{r.sequence}: {r.error}" for r in failed)
-        )
-    return ordered
+                with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init) as ex:
+                    futs = {
+                        i: ex.submit(run_job, build_fn, jobs[i], hub.reporter(jobs[i].sequence)) for i in todo
+                    }
+                    for i, fut in futs.items():
+                        results[i] = fut.result()
+        rebuild_index(out)  # parallel commits may race on index.json; the final scan is authoritative
+        ordered = [results[i] for i in range(len(jobs))]
+        if depth_model is not None:
+            label_results(
+                ordered, depth_model, overwrite=overwrite, progress=progress, **(label_kwargs or {})
+            )
+        cols = [*COMMON_COLUMNS, *columns, *TAIL_COLUMNS]
+        notes = [x for r in ordered for x in r.notes()]
+        if summary:
+            print_summary([r.row() for r in ordered], cols, title=f"{title} -> {out}", notes=notes)
+        else:
+            for n in notes:
+                log.info(n)
+        failed = [r for r in ordered if r.status == "failed"]
+        if len(failed) == 1:
+            raise failed[0].exception or BuildError(f"sequence {failed[0].sequence}: {failed[0].error}")
+        if failed:
+            raise BuildError(
+                f"{len(failed)} of {len(ordered)} sequences failed: "
+                + "; ".join(f"{r.sequence}: {r.error}" for r in failed)
+            )
+        return ordered
 
 
 def planned_use(job: Job) -> RawUse | None:

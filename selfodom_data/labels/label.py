@@ -23,6 +23,7 @@ from selfodom_data.shards import (
     clean_label_partials,
     create_label_arrays,
     label_writer,
+    root_lock,
     select_stores,
     toolkit_version,
 )
@@ -175,70 +176,71 @@ def label_with_model(
     if len(img_shape) != 4 or img_shape[3] not in (1, 3) or lid_shape != img_shape[:3]:
         raise LabelError(f"{store.path}: image {img_shape} and lidar_depth {lid_shape} do not match")
     _, h, w = lid_shape
-    clean_label_partials(store.path)
-    t0 = time.perf_counter()
-    ratio = np.full(n, np.nan)
-    n_points = np.zeros(n, dtype=np.int64)
-    n_bad = np.zeros(n, dtype=np.int64)
-    base_attrs = {
-        "model_sha256": model.sha256,
-        "model_file": model.path.name,
-        **params,
-        "toolkit_version": toolkit_version(),
-        "n_frames": n,
-        "height": h,
-        "width": w,
-    }
-    from concurrent.futures import Future, ThreadPoolExecutor
+    with root_lock(store.path.parent.parent):  # one writer per SHARDS root (re-entrant in a build)
+        clean_label_partials(store.path)
+        t0 = time.perf_counter()
+        ratio = np.full(n, np.nan)
+        n_points = np.zeros(n, dtype=np.int64)
+        n_bad = np.zeros(n, dtype=np.int64)
+        base_attrs = {
+            "model_sha256": model.sha256,
+            "model_file": model.path.name,
+            **params,
+            "toolkit_version": toolkit_version(),
+            "n_frames": n,
+            "height": h,
+            "width": w,
+        }
+        from concurrent.futures import Future, ThreadPoolExecutor
 
-    with label_writer(store, base_attrs) as g, ThreadPoolExecutor(max_workers=1) as writer:
-        arrs = create_label_arrays(g, n, h, w)
-        pd = arrs["pseudo_depth"]
-        pending: list[int] = []  # block starts written unscaled (fallback or sequence ε unknown yet)
-        last: Future | None = None  # write-behind: one block is compressed/written while the model runs
+        with label_writer(store, base_attrs) as g, ThreadPoolExecutor(max_workers=1) as writer:
+            arrs = create_label_arrays(g, n, h, w)
+            pd = arrs["pseudo_depth"]
+            pending: list[int] = []  # block starts written unscaled (fallback or sequence ε unknown yet)
+            last: Future | None = None  # write-behind: one block is compressed/written while the model runs
 
-        def put(sl: slice, value: np.ndarray) -> None:
-            nonlocal last
+            def put(sl: slice, value: np.ndarray) -> None:
+                nonlocal last
+                if last is not None:
+                    last.result()
+                last = writer.submit(pd.__setitem__, sl, value)
+
+            for blk in iter_predictions(store, model, batch_size, progress):
+                sl = slice(blk.start, blk.start + len(blk.depth))
+                r, k = frame_ratios(blk.lidar, blk.depth)
+                ratio[sl], n_points[sl], n_bad[sl] = r, k, blk.n_bad
+                ok = (k >= min_points) & np.isfinite(r)
+                if eps_mode == "none":  # metric model: the labels are its metres, ε only a diagnostic
+                    put(sl, np.where(valid_depth(blk.depth), blk.depth, np.float32(0)))
+                elif eps_mode == "frame" and ok.all():
+                    put(sl, scale_depth(blk.depth, r))
+                else:  # store raw depth now, scale in the second pass once the sequence median is known
+                    put(sl, np.where(valid_depth(blk.depth), blk.depth, np.float32(0)))
+                    pending.append(blk.start)
             if last is not None:
                 last.result()
-            last = writer.submit(pd.__setitem__, sl, value)
-
-        for blk in iter_predictions(store, model, batch_size, progress):
-            sl = slice(blk.start, blk.start + len(blk.depth))
-            r, k = frame_ratios(blk.lidar, blk.depth)
-            ratio[sl], n_points[sl], n_bad[sl] = r, k, blk.n_bad
-            ok = (k >= min_points) & np.isfinite(r)
-            if eps_mode == "none":  # metric model: the labels are its metres, ε only a diagnostic
-                put(sl, np.where(valid_depth(blk.depth), blk.depth, np.float32(0)))
-            elif eps_mode == "frame" and ok.all():
-                put(sl, scale_depth(blk.depth, r))
-            else:  # store raw depth now, scale in the second pass once the sequence median is known
-                put(sl, np.where(valid_depth(blk.depth), blk.depth, np.float32(0)))
-                pending.append(blk.start)
-        if last is not None:
-            last.result()
-        try:
-            eps, valid, seq = finalize_eps(ratio, n_points, min_points, eps_mode)
-        except ValueError as e:
-            raise LabelError(
-                f"{store.path}: {e} (model {model.path.name}, {int(n_bad.sum())} bad depth "
-                f"values, --min-points {min_points})"
-            ) from e
-        for s in pending:
-            sl = slice(s, min(s + FRAMES_PER_SHARD, n))
-            pd[sl] = scale_depth(pd[sl], eps[sl])
-        arrs["eps"][...] = eps
-        arrs["eps_valid"][...] = valid
-        n_bad_frames = int((n_bad == h * w).sum())
-        g.attrs.update(
-            {
-                "sequence_eps": seq,
-                "n_flagged": int((~valid).sum()),
-                "n_bad_pixels": int(n_bad.sum()),
-                "n_bad_frames": n_bad_frames,
-                "median_points": float(np.median(n_points)),
-            }
-        )
+            try:
+                eps, valid, seq = finalize_eps(ratio, n_points, min_points, eps_mode)
+            except ValueError as e:
+                raise LabelError(
+                    f"{store.path}: {e} (model {model.path.name}, {int(n_bad.sum())} bad depth "
+                    f"values, --min-points {min_points})"
+                ) from e
+            for s in pending:
+                sl = slice(s, min(s + FRAMES_PER_SHARD, n))
+                pd[sl] = scale_depth(pd[sl], eps[sl])
+            arrs["eps"][...] = eps
+            arrs["eps_valid"][...] = valid
+            n_bad_frames = int((n_bad == h * w).sum())
+            g.attrs.update(
+                {
+                    "sequence_eps": seq,
+                    "n_flagged": int((~valid).sum()),
+                    "n_bad_pixels": int(n_bad.sum()),
+                    "n_bad_frames": n_bad_frames,
+                    "median_points": float(np.median(n_points)),
+                }
+            )
     dt = time.perf_counter() - t0
     _warn_bad(model, store, int(n_bad.sum()), n_bad_frames, n * h * w)
     return LabelResult(

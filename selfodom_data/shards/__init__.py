@@ -16,7 +16,7 @@ Modules: :mod:`.schema` (names, dtypes, encoding), :mod:`.writer`, :mod:`.reader
 :mod:`.labels` (the labels group), :mod:`.windows`, :mod:`.files` (atomic writes), :mod:`.leakage` (the
 split-leakage guard), :mod:`.split_ranges` (the manifest's split ranges recorded for the trainer),
 :mod:`.frame_files` (per-frame arrays written and read straight from zarr's shard files), :mod:`.verify`
-(every store and chunk checked). This package imports only numpy,
+(every store and chunk checked), :mod:`.lock` (one writer per root). This package imports only numpy,
 zarr and zarr's own codec libraries (numcodecs, google-crc32c), so the trainer can use it.
 """
 
@@ -24,6 +24,7 @@ from .files import atomic_write_text
 from .index import IndexEntry, open_stores, read_index, rebuild_index, select_stores
 from .labels import clean_label_partials, create_label_arrays, label_writer
 from .leakage import LeakageError, LeakageWarning, Overlap, RawUse, check_split_leakage, find_overlaps
+from .lock import RootLockedError, root_lock
 from .reader import ShardStore, lidar_return_counts, lidar_returns
 from .schema import (
     ARRAYS,
@@ -80,6 +81,8 @@ __all__ = [
     "read_split_ranges",
     "rebuild_index",
     "remove_partials",
+    "root_lock",
+    "RootLockedError",
     "select_stores",
     "store_path",
     "toolkit_version",

@@ -32,6 +32,7 @@ import zarr
 
 from .frame_files import EMPTY, FrameLayout, frame_layout, index_nbytes, parse_index
 from .index import read_index
+from .lock import holder
 from .reader import ShardStore
 from .schema import (
     ARRAYS,
@@ -405,6 +406,12 @@ def verify_shards(
     if not root.is_dir():
         raise ShardError(f"{root}: no such SHARDS directory")
     res = VerifyResult(root, quick)
+    busy = holder(root)
+    if busy:
+        res.notes.append(
+            f"a writer holds the root ({busy.get('command')}, pid {busy.get('pid')}): stores it has not "
+            "committed yet are not checked"
+        )
     on_disk = complete_stores(root)
     reindex = reindex_command(root)
     entries = None
