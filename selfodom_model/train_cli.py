@@ -118,6 +118,8 @@ def main(
         raise typer.Exit(130) from None
     except (ConfigError, ShardError, TrainError, CheckpointError) as e:
         _fail(str(e))
+    except OSError as e:  # a full disk or a failed write outside the checkpoints (logs, exports)
+        _fail(f"{e.filename or 'write'}: {e.strerror or e} (errno {e.errno}); rerun with --resume")
     else:
         import os
 

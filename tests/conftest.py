@@ -39,3 +39,14 @@ def _no_downloads(tmp_path_factory, monkeypatch):
         raise OSError(f"tests may not download ({url})")
 
     monkeypatch.setattr(torch.hub, "download_url_to_file", refuse)
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    """The number of generated bad inputs the property-based tests tried (tests/test_bad_inputs.py)."""
+    import sys
+
+    mod = sys.modules.get("bad_input_cases")
+    if mod is None or not mod.CASES:
+        return
+    rows = ", ".join(f"{k} {n} ({mod.ERRORS[k]} refused)" for k, n in sorted(mod.CASES.items()))
+    terminalreporter.write_line(f"bad-input cases tried: {sum(mod.CASES.values())}: {rows}")

@@ -125,6 +125,8 @@ def label_cmd(
             )
     except (ShardError, LabelError) as e:
         fail(str(e))
+    except OSError as e:  # outside the labels group (the index, the model file): one line
+        fail(f"{e.filename or shards}: {e.strerror or e} (errno {e.errno})")
     for w in caught:
         typer.secho(f"warning: {w.message}", fg=typer.colors.YELLOW, err=True)
     for r in results:

@@ -3,9 +3,29 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
+
+from .schema import ShardError
+
+
+def os_reason(e: OSError) -> str:
+    """``No space left on device (ENOSPC)``: the reason of an OSError in one short phrase."""
+    name = errno.errorcode.get(e.errno or 0, "")
+    return f"{e.strerror or e}" + (f" ({name})" if name else "")
+
+
+@contextlib.contextmanager
+def disk_errors(target: str | Path, what: str, kept: str) -> Iterator[None]:
+    """Turn an OSError (a full disk, EFBIG, EIO...) inside the block into a one-line ShardError:
+    ``<target>: cannot write <what> (<reason>); <kept>`` (what was kept, and what to do)."""
+    try:
+        yield
+    except OSError as e:
+        raise ShardError(f"{target}: cannot write {what} ({os_reason(e)}); {kept}") from e
 
 
 def fsync_dir(path: Path) -> None:
@@ -21,13 +41,17 @@ def fsync_dir(path: Path) -> None:
 def atomic_write_text(path: str | Path, text: str) -> Path:
     """Write ``text`` to a hidden sibling, fsync it and ``os.replace`` it onto ``path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    with disk_errors(path, "the file", "the previous version is intact"):
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(tmp, "w") as f:
+                f.write(text)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
     return path
 
 

@@ -11,7 +11,7 @@ from typing import Any
 
 import zarr
 
-from .files import swap_in_dir
+from .files import disk_errors, swap_in_dir
 from .reader import ShardStore
 from .schema import LABEL_ARRAYS, LABELS_GROUP, PARTIAL, ShardError, create_array, jsonable
 
@@ -25,19 +25,20 @@ def label_writer(store: ShardStore | str | Path, attrs: Mapping[str, Any]) -> It
     """
     path = store.path if isinstance(store, ShardStore) else Path(store)
     tmp = path / f".{LABELS_GROUP}{PARTIAL}{os.getpid()}"
+    kept = "the store and its previous labels (if any) are intact; free space and relabel"
     shutil.rmtree(tmp, ignore_errors=True)
-    g = zarr.open_group(tmp, mode="w", zarr_format=3)
-    g.attrs.update(jsonable(attrs))
     try:
-        yield g
+        with disk_errors(path / LABELS_GROUP, "the labels", kept):
+            g = zarr.open_group(tmp, mode="w", zarr_format=3)
+            g.attrs.update(jsonable(attrs))
+            yield g
+            missing = [k for k in LABEL_ARRAYS if k not in {n for n, _ in g.arrays()}]
+            if missing:
+                raise ShardError(f"{path}: label arrays not written: {missing}")
+            swap_in_dir(tmp, path / LABELS_GROUP)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    missing = [k for k in LABEL_ARRAYS if k not in {n for n, _ in g.arrays()}]
-    if missing:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise ShardError(f"{path}: label arrays not written: {missing}")
-    swap_in_dir(tmp, path / LABELS_GROUP)
 
 
 def create_label_arrays(group: zarr.Group, n_frames: int, height: int, width: int) -> dict[str, zarr.Array]:

@@ -32,16 +32,18 @@ class ShardStore:
         self.path = Path(path)
         if self.path.name.startswith(".") or not (self.path / "zarr.json").exists():
             raise ShardError(f"{self.path}: not a complete shard store")
+        meta = self.path / "zarr.json"
         try:
             self.group = zarr.open_group(self.path, mode="r", zarr_format=3)
         except Exception as e:  # noqa: BLE001
-            raise ShardError(f"{self.path}: cannot open zarr group ({e})") from e
+            raise ShardError(f"{meta}: cannot open zarr group ({one_line(e)})") from None
         self.attrs: dict[str, Any] = dict(self.group.attrs)
         if self.attrs.get("format") != FORMAT:
-            raise ShardError(f"{self.path}: attribute format={self.attrs.get('format')!r}, not {FORMAT!r}")
-        if int(self.attrs.get("format_version", -1)) not in READ_VERSIONS:
+            raise ShardError(f"{meta}: attribute format={self.attrs.get('format')!r}, not {FORMAT!r}")
+        version = self.attrs.get("format_version")
+        if type(version) is not int or version not in READ_VERSIONS:
             raise ShardError(
-                f"{self.path}: format_version {self.attrs.get('format_version')} not supported (this "
+                f"{meta}: format_version {version!r} not supported (this "
                 f"toolkit reads {', '.join(map(str, READ_VERSIONS))}; it writes {FORMAT_VERSION})"
             )
         self._cache: dict[str, zarr.Array] = {}
@@ -82,6 +84,10 @@ class ShardStore:
                 self._cache[name] = self.group[name]
             except KeyError as e:
                 raise ShardError(f"{self.path}: no array {name!r}") from e
+            except Exception as e:  # noqa: BLE001 - a tampered or truncated array zarr.json
+                raise ShardError(
+                    f"{self.path / name / 'zarr.json'}: cannot read the array's metadata ({one_line(e)})"
+                ) from None
         return self._cache[name]
 
     def frames(self, name: str, start: int, stop: int) -> np.ndarray:
@@ -173,6 +179,11 @@ class ShardStore:
             out["pseudo_depth"] = self.frames(f"{LABELS_GROUP}/pseudo_depth", start, start + n)
             out["eps"] = self.read(f"{LABELS_GROUP}/eps", sl)
         return out
+
+
+def one_line(e: BaseException) -> str:
+    """An exception's message on one line (zarr's and json's errors span several)."""
+    return " ".join(str(e).split()) or type(e).__name__
 
 
 def lidar_return_counts(store: ShardStore, max_frames: int = 256) -> tuple[np.ndarray, np.ndarray, str]:

@@ -7,6 +7,7 @@ name only when every array is written, so a store under its final name is always
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 from collections.abc import Mapping
@@ -16,7 +17,7 @@ from typing import Any
 import numpy as np
 import zarr
 
-from .files import swap_in_dir
+from .files import disk_errors, swap_in_dir
 from .frame_files import FrameStreamWriter, frame_layout
 from .index import rebuild_index
 from .schema import (
@@ -85,7 +86,8 @@ class ShardWriter:
             "4": 4,
             "6": 6,
         }
-        self.group = zarr.open_group(self.tmp, mode="w", zarr_format=3)
+        with disk_errors(self.final, "the store's metadata", NOT_COMMITTED):
+            self.group = zarr.open_group(self.tmp, mode="w", zarr_format=3)
         meta = {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
@@ -100,7 +102,8 @@ class ShardWriter:
         missing = [k for k in REQUIRED_ATTRS if k not in meta]
         if missing:
             raise ValueError(f"{self.final}: missing shard attributes {missing}")
-        self.group.attrs.update(jsonable(meta))
+        with disk_errors(self.final, "the store's metadata", NOT_COMMITTED):
+            self.group.attrs.update(jsonable(meta))
         self._arrays: dict[str, zarr.Array] = {}
         self._streams: dict[str, FrameStreamWriter | None] = {}
         self._lidar_returns = np.zeros(self.n, dtype=np.int32)
@@ -125,6 +128,10 @@ class ShardWriter:
             self._streams[name] = FrameStreamWriter(lay) if lay is not None else None
         return self._streams[name]
 
+    def _disk(self, what: str) -> contextlib.AbstractContextManager[None]:
+        """OSError (full disk, EFBIG, ...) -> one-line ShardError naming the store (:data:`NOT_COMMITTED`)."""
+        return disk_errors(self.final, what, NOT_COMMITTED)
+
     def write_frames(self, start: int, **arrays: np.ndarray) -> None:
         """Write per-frame arrays (``image``, ``lidar_depth``) for frames ``start:start+len``, any block
         size, any order (call it from one thread at a time: the arrays are created on first use).
@@ -133,6 +140,10 @@ class ShardWriter:
         (:class:`~.frame_files.FrameStreamWriter`, the same bytes as zarr's writer), so a builder that hands
         over each frame as it is made never waits for a block to compress at the end.
         """
+        with self._disk(", ".join(arrays)):
+            self._write_frames(start, **arrays)
+
+    def _write_frames(self, start: int, **arrays: np.ndarray) -> None:
         for name, value in arrays.items():
             arr = self._array(name)
             value = np.asarray(value, dtype=arr.dtype)
@@ -161,6 +172,10 @@ class ShardWriter:
 
     def write(self, name: str, value: np.ndarray) -> None:
         """Write a whole array (small arrays, and ``window_start`` of any length)."""
+        with self._disk(name):
+            self._write(name, value)
+
+    def _write(self, name: str, value: np.ndarray) -> None:
         dtype, tmpl = ARRAYS[name]
         value = np.asarray(value, dtype=dtype)
         if name == "window_start":
@@ -191,12 +206,13 @@ class ShardWriter:
         missing = [k for k in ARRAYS if k not in self._written]
         if missing:
             raise ShardError(f"{self.final}: arrays not written: {missing}")
-        for stream in self._streams.values():
-            if stream is not None:
-                stream.close()
-        dtype, _ = STATS_ARRAYS["lidar_returns"]
-        create_array(self.group, "lidar_returns", (self.n,), dtype)[...] = self._lidar_returns
-        swap_in_dir(self.tmp, self.final)
+        with self._disk("the last shard files"):
+            for stream in self._streams.values():
+                if stream is not None:
+                    stream.close()
+            dtype, _ = STATS_ARRAYS["lidar_returns"]
+            create_array(self.group, "lidar_returns", (self.n,), dtype)[...] = self._lidar_returns
+            swap_in_dir(self.tmp, self.final)
         self.committed = True
         rebuild_index(self.root)
         return self.final
@@ -210,6 +226,10 @@ class ShardWriter:
     def __exit__(self, *exc: object) -> None:
         if not self.committed:
             self.abort()
+
+
+#: what a failed store write leaves: said in its one-line error
+NOT_COMMITTED = "the store was not committed and its partial folder is removed; free space and rerun"
 
 
 def remove_partials(folder: Path, sequence: str | None = None) -> None:

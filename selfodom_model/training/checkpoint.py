@@ -10,6 +10,8 @@ plain Python values, so ``torch.load(..., weights_only=True)`` reads it.
 
 from __future__ import annotations
 
+import io
+import os
 import random
 from pathlib import Path
 from typing import Any
@@ -17,6 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from selfodom_data.shards.files import os_reason
 from selfodom_model.atomic import atomic_write
 
 CHECKPOINT_FORMAT = "selfodom-train-checkpoint-v1"
@@ -26,14 +29,65 @@ class CheckpointError(RuntimeError):
     """A checkpoint file is missing or unreadable."""
 
 
+class _File(io.FileIO):
+    """A file that keeps the OSError of a failed write: torch.save turns it into a RuntimeError without
+    the errno ("unexpected pos ..."), and the one-line error should say "No space left on device"."""
+
+    error: OSError | None = None
+
+    def write(self, b: Any) -> int:
+        try:
+            return int(super().write(b) or 0)
+        except OSError as e:
+            self.error = e
+            raise
+
+
 def save_checkpoint(obj: dict[str, Any], path: str | Path) -> Path:
-    """``torch.save`` through :func:`selfodom_model.atomic.atomic_write` (temporary file, fsync, rename)."""
+    """``torch.save`` through :func:`selfodom_model.atomic.atomic_write` (temporary file, fsync, rename).
+
+    A failed write (a full disk, EFBIG, EIO) raises CheckpointError in one line; the previous checkpoint
+    at ``path`` is not touched and the temporary file is removed."""
 
     def write(tmp: Path) -> None:
-        with open(tmp, "wb") as f:
-            torch.save(obj, f)
+        with _File(tmp, "wb") as f:
+            try:
+                torch.save(obj, f)
+            except RuntimeError:
+                if f.error is not None:
+                    raise f.error from None
+                raise
 
-    return atomic_write(path, write, fsync=True)
+    try:
+        return atomic_write(path, write, fsync=True)
+    except OSError as e:
+        reason = os_reason(e)
+        kept = "the previous checkpoint is intact" if Path(path).exists() else "no checkpoint was written"
+        raise CheckpointError(
+            f"{path}: cannot write the checkpoint ({reason}); {kept}: free space and rerun with --resume"
+        ) from e
+
+
+def remove_stale_temporaries(folder: str | Path) -> list[Path]:
+    """Delete ``.<name>.tmp-<pid>`` files of killed writers in ``folder`` (a checkpoint written when the
+    process was killed: never renamed into place, never read); returns them."""
+
+    gone = []
+    for p in Path(folder).glob(".*.tmp-*"):
+        pid = p.name.rsplit("-", 1)[-1]
+        alive = False
+        if pid.isdigit() and int(pid) != os.getpid():
+            try:
+                os.kill(int(pid), 0)
+                alive = True
+            except ProcessLookupError:
+                alive = False
+            except PermissionError:
+                alive = True
+        if not alive and p.is_file():
+            p.unlink(missing_ok=True)
+            gone.append(p)
+    return gone
 
 
 def load_file(path: str | Path) -> Any:

@@ -8,10 +8,12 @@ loads back into the same Config (``load_config(RUN/config.yaml)``). The bundled 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import difflib
 import types
 import typing
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field, fields
 from importlib import resources
 from importlib.resources.abc import Traversable
@@ -296,11 +298,25 @@ def load_config(
 ) -> Config:
     """Defaults (or ``base``) <- YAML file ``path`` <- ``overrides``; validated."""
     cfg = base or Config()
-    if path is not None:
+    if path is None:
+        return update_config(cfg, overrides or {}).validate()
+    with _naming(path):  # a bad value in the file: the one-line error starts with the file
         cfg = update_config(cfg, read_yaml(path), where=str(path))
-    if overrides:
-        cfg = update_config(cfg, overrides)
-    return cfg.validate()
+    if overrides:  # a range error may then come from an override: not said to be the file's
+        return update_config(cfg, overrides).validate()
+    with _naming(path):
+        return cfg.validate()
+
+
+@contextlib.contextmanager
+def _naming(path: str | Path) -> Iterator[None]:
+    """Prefix a ConfigError raised inside the block with ``path`` (when it does not name it already)."""
+    try:
+        yield
+    except ConfigError as e:
+        if str(path) in str(e):
+            raise
+        raise ConfigError(f"{path}: {e}") from None
 
 
 def save_config(cfg: Config, path: str | Path) -> Path:

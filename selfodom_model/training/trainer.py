@@ -236,6 +236,9 @@ class Trainer:
         return Path(broadcast_object(out, self.dist))
 
     def _resume_checkpoint(self, ckpt_path: Path) -> dict[str, Any]:
+        if self.dist.main:  # a checkpoint being written when the run was killed: never renamed, never read
+            for p in ck.remove_stale_temporaries(ckpt_path.parent):
+                logger.info("removed %s (a checkpoint the killed run did not finish writing)", p)
         if not ckpt_path.is_file():
             raise TrainError(f"{ckpt_path}: nothing to resume (no checkpoint in {self.run_dir})")
         ckpt = ck.load_file(ckpt_path)

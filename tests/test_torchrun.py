@@ -1,0 +1,121 @@
+"""torchrun beyond one node on this machine (gloo, CPU, tiny sizes): two ``torchrun --nnodes 2
+--nproc-per-node 1`` agents meeting at a c10d rendezvous on 127.0.0.1 train exactly as ``--nnodes 1
+--nproc-per-node 2`` does (the same losses, step by step, the same weights).
+
+Elastic restarts (``--max-restarts``) are not covered: tried here, the restarted group's gloo
+connectFullMesh was refused on both agents (docs/training.md)."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+import torch
+from synthetic_shards import make_shards
+
+pytestmark = pytest.mark.slow
+
+SCRIPT = textwrap.dedent("""
+    import json, os, sys
+    from selfodom_model.training import Config, train
+
+    shards, out, res_dir = sys.argv[1], sys.argv[2], sys.argv[3]
+    rank = int(os.environ["RANK"])
+    cfg = Config(shards=shards, out=out, stage="depth-pretrain", window=3, batch_size=1, epoch_size=4,
+                 epochs_depth_pretrain=2, workers=0, pose_hidden=16, log_every=1, progress=False,
+                 export=False, threads=1, val_fraction=0, tensorboard=False)
+    res = train(cfg)
+    json.dump({"rank": rank, "steps": res.steps, "group_rank": os.environ["GROUP_RANK"]},
+              open(os.path.join(res_dir, f"rank{rank}.json"), "w"))
+""")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def env() -> dict[str, str]:
+    repo = str(Path(__file__).resolve().parent.parent)
+    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": repo}
+
+
+def torchrun(*args: str) -> list[str]:
+    return [sys.executable, "-m", "torch.distributed.run", *args]
+
+
+def job(tmp: Path, shards: Path, name: str) -> tuple[Path, Path, list[str]]:
+    script = tmp / "run_ddp.py"
+    script.write_text(SCRIPT)
+    out, res = tmp / name / "run", tmp / name / "res"
+    res.mkdir(parents=True)
+    return out, res, [str(script), str(shards), str(out), str(res)]
+
+
+def losses(run: Path) -> list[tuple[int, float]]:
+    recs = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    return [(r["step"], r["loss"]) for r in recs if r["event"] == "step"]
+
+
+def weights(run: Path) -> dict[str, torch.Tensor]:
+    c = torch.load(run / "checkpoints" / "last.pt", map_location="cpu", weights_only=True)
+    return {
+        **{f"p.{k}": v for k, v in c["posenet"].items()},
+        **{f"d.{k}": v for k, v in c["depthnet"].items()},
+    }
+
+
+def same_weights(a: Path, b: Path) -> bool:
+    wa, wb = weights(a), weights(b)
+    return wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
+def two_agents(port: int, argv: list[str]) -> list[subprocess.Popen]:
+    common = ["--nnodes=2", "--nproc-per-node=1", "--rdzv-backend=c10d", f"--rdzv-endpoint=127.0.0.1:{port}"]
+    common += ["--rdzv-id=selfodom-test", "--local-addr=127.0.0.1"]
+    return [
+        subprocess.Popen(
+            torchrun(*common, *argv), env=env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        )
+        for _ in range(2)
+    ]
+
+
+def finish(procs: list[subprocess.Popen]) -> None:
+    outs = [p.communicate(timeout=900)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0] * len(procs), "\n----\n".join(o[-4000:] for o in outs)
+
+
+@pytest.fixture(scope="module")
+def shards(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("torchrun") / "shards"
+    make_shards(root, {"a": "train"}, n_frames=6, height=64, width=64, labels=None)
+    return root
+
+
+@pytest.fixture(scope="module")
+def one_node(shards, tmp_path_factory) -> Path:
+    """The reference: 2 processes on one node, 2 epochs of 2 steps."""
+    out, _, argv = job(tmp_path_factory.mktemp("one"), shards, "one_node")
+    args = ["--nnodes=1", "--nproc-per-node=2", "--master-addr=127.0.0.1", f"--master-port={free_port()}"]
+    p = subprocess.run(torchrun(*args, *argv), env=env(), capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
+    assert [s for s, _ in losses(out)] == [1, 2, 3, 4]
+    return out
+
+
+def test_two_nodes_train_like_two_processes_on_one_node(shards, one_node, tmp_path):
+    out, res, argv = job(tmp_path, shards, "two_nodes")
+    finish(two_agents(free_port(), argv))
+    ranks = [json.loads((res / f"rank{r}.json").read_text()) for r in (0, 1)]
+    assert sorted(r["group_rank"] for r in ranks) == ["0", "1"]  # one rank on each node (agent)
+    assert [r["steps"] for r in ranks] == [4, 4]
+    assert losses(out) == losses(one_node)  # step by step, bit for bit
+    assert same_weights(out, one_node)
