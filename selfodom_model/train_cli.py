@@ -66,6 +66,7 @@ def main(
     configure_logging(verbose, quiet)
     from selfodom_data.shards import ShardError
 
+    from .networks.resnet import ImageNetWeightsError
     from .training import (
         CheckpointError,
         Config,
@@ -116,7 +117,7 @@ def main(
     except TrainingInterrupted as e:
         typer.secho(str(e), fg=typer.colors.YELLOW, err=True)
         raise typer.Exit(130) from None
-    except (ConfigError, ShardError, TrainError, CheckpointError) as e:
+    except (ConfigError, ShardError, TrainError, CheckpointError, ImageNetWeightsError) as e:
         _fail(str(e))
     except OSError as e:  # a full disk or a failed write outside the checkpoints (logs, exports)
         _fail(f"{e.filename or 'write'}: {e.strerror or e} (errno {e.errno}); rerun with --resume")

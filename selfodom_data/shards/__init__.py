@@ -21,7 +21,15 @@ zarr and zarr's own codec libraries (numcodecs, google-crc32c), so the trainer c
 """
 
 from .files import atomic_write_text
-from .index import IndexEntry, open_stores, read_index, rebuild_index, select_stores
+from .index import (
+    IndexEntry,
+    match_sequences,
+    open_stores,
+    read_index,
+    rebuild_index,
+    select_stores,
+    sequence_name_matches,
+)
 from .labels import clean_label_partials, create_label_arrays, label_writer
 from .leakage import LeakageError, LeakageWarning, Overlap, RawUse, check_split_leakage, find_overlaps
 from .lock import RootLockedError, root_lock
@@ -76,6 +84,7 @@ __all__ = [
     "label_writer",
     "lidar_return_counts",
     "lidar_returns",
+    "match_sequences",
     "open_stores",
     "read_index",
     "read_split_ranges",
@@ -84,6 +93,7 @@ __all__ = [
     "root_lock",
     "RootLockedError",
     "select_stores",
+    "sequence_name_matches",
     "store_path",
     "toolkit_version",
     "verify_shards",

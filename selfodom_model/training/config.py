@@ -24,8 +24,10 @@ import yaml
 
 from selfodom_model.atomic import atomic_write_text
 
-STAGES = ("all", "coarse", "fine", "depth-pretrain")
-TRAIN_STAGES = ("coarse", "fine", "depth-pretrain")
+from .stage_specs import RUNS, STAGE_SPECS, stage_spec
+
+STAGES = tuple(RUNS)  # all (= coarse then fine), coarse, fine, depth-pretrain
+TRAIN_STAGES = tuple(STAGE_SPECS)
 PIPELINES_DIR = Path(__file__).resolve().parents[2] / "pipelines"  # the repository's (source tree)
 
 
@@ -87,7 +89,9 @@ class Config:
     fine_max_depth: str = "auto"  # auto: 2 f t (points beyond move < 0.5 px) | paper: max_depth | metres
     fine_depth_source: str = "network"  # network: DepthNet from scratch (paper's Ours) | pseudo: the
     # depths stay the pseudo labels, PoseNet only (paper's Ours1, the ablation without DepthNet)
-    paper_recipe: bool = False  # true: the paper's values of the six keys above
+    fine_scale_anchor: str = "none"  # none | depth | pose: a scale-only term in fine (docs/science.md)
+    fine_anchor_weight: float = 0.1  # its weight (the refine loss is blind to a common scale of D and t)
+    paper_recipe: bool = False  # true: the paper's values of the seven keys above
     betas: list[float] = field(default_factory=lambda: [0.9, 0.999])  # Adam
     weight_decay: float = 0.0
     grad_clip: float = 0.0  # max gradient norm; 0 = off
@@ -100,7 +104,7 @@ class Config:
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     bf16: bool = True  # bf16 autocast of the networks on CUDA (losses stay float32)
-    threads: int = 0  # torch CPU threads; 0 = torch's default
+    threads: int = 0  # torch CPU threads; 0 = chosen from the usable CPUs and the load (training/threads.py)
     ddp_find_unused: bool = False  # DistributedDataParallel(find_unused_parameters=...)
     # ---------------------------------------------------------------- output and logging
     out: str = ""  # run folder; "" = runs/<date-time>
@@ -115,30 +119,25 @@ class Config:
 
     # ---------------------------------------------------------------- helpers
     def epochs(self, stage: str) -> int:
-        return int(getattr(self, "epochs_" + stage.replace("-", "_")))
+        return stage_spec(stage).epochs(self)
 
     def label_depths(self, stage: str) -> bool:
         """Whether ``stage``'s depths are the shards' pseudo labels (coarse; fine with
         ``fine_depth_source=pseudo``) rather than DepthNet's, which is then neither run nor trained."""
-        return stage == "coarse" or (stage == "fine" and self.fine_depth_source == "pseudo")
+        return stage_spec(stage).label_depths(self)
 
     def stage_lrs(self, stage: str) -> list[float]:
         """Learning rates of the stage's parameter groups: [PoseNet] when the depths are the labels
         (:meth:`label_depths`), [PoseNet, DepthNet] else."""
-        if stage == "coarse":
-            return [self.lr_coarse]
-        if stage == "fine" and self.label_depths(stage):
-            return [self.lr_fine]
-        if stage == "fine":
-            return [self.lr_fine, self.lr_fine if self.lr_fine_depth is None else self.lr_fine_depth]
-        return [self.lr(stage)] * 2
+        return stage_spec(stage).lrs(self)
 
     def lr(self, stage: str) -> float:
-        return float(getattr(self, "lr_" + stage.replace("-", "_")))
+        """The stage's PoseNet learning rate."""
+        return stage_spec(stage).lr(self)
 
     def stages(self) -> list[str]:
         """The stages this config runs, in order."""
-        return ["coarse", "fine"] if self.stage == "all" else [self.stage]
+        return list(RUNS[self.stage])
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -169,10 +168,15 @@ class Config:
         if self.paper_recipe:  # the paper's settings of what the toolkit changed (docs/training.md)
             self.lr_fine, self.lr_fine_depth, self.fine_pose_warmup = 1e-5, None, 0
             self.coarse_t_init, self.fine_depth_init, self.fine_max_depth = "paper", "paper", "paper"
+            self.fine_scale_anchor = "none"
         if self.coarse_t_init not in ("search", "paper"):
             bad("coarse_t_init", "must be search or paper")
         if self.fine_depth_source not in ("network", "pseudo"):
             bad("fine_depth_source", "must be network or pseudo")
+        if self.fine_scale_anchor not in ("none", "depth", "pose"):
+            bad("fine_scale_anchor", "must be none, depth or pose")
+        if self.fine_anchor_weight < 0:
+            bad("fine_anchor_weight", "must be >= 0")
         if self.fine_depth_init not in ("labels", "paper"):
             bad("fine_depth_init", "must be labels or paper")
         if self.fine_max_depth not in ("auto", "paper"):
