@@ -29,7 +29,7 @@ SCRIPT = textwrap.dedent("""
     rank = int(os.environ["RANK"])
     cfg = Config(shards=shards, out=out, stage="depth-pretrain", window=3, batch_size=1, epoch_size=4,
                  epochs_depth_pretrain=2, workers=0, pose_hidden=16, log_every=1, progress=False,
-                 export=False, threads=1, val_fraction=0, tensorboard=False)
+                 export=False, threads=1, val_fraction=0, tensorboard=False, imagenet_weights="none")
     res = train(cfg)
     json.dump({"rank": rank, "steps": res.steps, "group_rank": os.environ["GROUP_RANK"]},
               open(os.path.join(res_dir, f"rank{rank}.json"), "w"))

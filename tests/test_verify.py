@@ -124,7 +124,7 @@ def test_the_trainer_stops_with_one_line_naming_store_and_frame(clean_root, tmp_
     run = tmp_path / "run"
     args = [str(root), "--stage", "depth-pretrain", "--out", str(run), "--window", "3", "--no-lstm"]
     args += ["height=8", "width=12", "epoch_size=4", "batch_size=2", "progress=false", "threads=1"]
-    args += ["pose_hidden=8", "export=false"]
+    args += ["pose_hidden=8", "export=false", "imagenet_weights=none"]
     from selfodom_model.train_cli import app as train_app
 
     for workers in (0, 1):
