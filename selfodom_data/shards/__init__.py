@@ -1,4 +1,4 @@
-"""THE CONTRACT between the data and model wings: shard format v2 (see ``docs/shard_format.md``).
+"""THE CONTRACT between the data and model wings: shard format v3 (see ``docs/shard_format.md``).
 
 Layout::
 
@@ -14,9 +14,10 @@ atomically.
 
 Modules: :mod:`.schema` (names, dtypes, encoding), :mod:`.writer`, :mod:`.reader`, :mod:`.index`,
 :mod:`.labels` (the labels group), :mod:`.windows`, :mod:`.files` (atomic writes), :mod:`.leakage` (the
-split-leakage guard), :mod:`.frame_files` (per-frame arrays written and read straight from zarr's shard
-files). This package imports only numpy, zarr and zarr's own codec libraries (numcodecs, google-crc32c),
-so the trainer can use it.
+split-leakage guard), :mod:`.split_ranges` (the manifest's split ranges recorded for the trainer),
+:mod:`.frame_files` (per-frame arrays written and read straight from zarr's shard files), :mod:`.verify`
+(every store and chunk checked), :mod:`.lock` (one writer per root). This package imports only numpy,
+zarr and zarr's own codec libraries (numcodecs, google-crc32c), so the trainer can use it.
 """
 
 from .files import atomic_write_text
@@ -31,6 +32,7 @@ from .index import (
 )
 from .labels import clean_label_partials, create_label_arrays, label_writer
 from .leakage import LeakageError, LeakageWarning, Overlap, RawUse, check_split_leakage, find_overlaps
+from .lock import RootLockedError, root_lock
 from .reader import ShardStore, lidar_return_counts, lidar_returns
 from .schema import (
     ARRAYS,
@@ -41,16 +43,20 @@ from .schema import (
     LABEL_ARRAYS,
     LABELS_GROUP,
     REQUIRED_ATTRS,
+    CorruptChunkError,
     ShardError,
     enable_zarrs,
     store_path,
     toolkit_version,
 )
+from .split_ranges import SPLIT_RANGES_NAME, read_split_ranges, write_split_ranges
+from .verify import Problem, VerifyResult, verify_shards
 from .windows import compute_window_starts, compute_window_starts_by_time
 from .writer import ShardWriter, remove_partials
 
 __all__ = [
     "ARRAYS",
+    "CorruptChunkError",
     "FORMAT",
     "FORMAT_VERSION",
     "FRAMES_PER_SHARD",
@@ -58,6 +64,7 @@ __all__ = [
     "LABELS_GROUP",
     "LABEL_ARRAYS",
     "REQUIRED_ATTRS",
+    "SPLIT_RANGES_NAME",
     "IndexEntry",
     "LeakageError",
     "LeakageWarning",
@@ -80,10 +87,17 @@ __all__ = [
     "match_sequences",
     "open_stores",
     "read_index",
+    "read_split_ranges",
     "rebuild_index",
     "remove_partials",
+    "root_lock",
+    "RootLockedError",
     "select_stores",
     "sequence_name_matches",
     "store_path",
     "toolkit_version",
+    "verify_shards",
+    "Problem",
+    "VerifyResult",
+    "write_split_ranges",
 ]
