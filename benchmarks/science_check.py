@@ -125,7 +125,7 @@ def held_out_ratios(run: Path, shards: Path) -> dict[str, float]:
     eval mode): median, p10, p90, and the per-pair correlation of predicted with true speed."""
     from selfodom_model.training import WindowDataset, load_posenet
 
-    net, cfg = load_posenet(run)
+    net, cfg = load_posenet(run, checkpoint="last")
     ds = WindowDataset(
         shards,
         split="test",

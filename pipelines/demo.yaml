@@ -23,13 +23,18 @@ epochs_coarse: 3
 epochs_fine: 2
 lr_depth_pretrain: 1.0e-4
 lr_coarse: 1.0e-4
-lr_fine: 1.0e-6           # PoseNet in fine (paper 1e-5: drifts off coarse's metric scale, measured)
-lr_fine_depth: 1.0e-4     # DepthNet in fine (paper: = lr_fine)
-fine_pose_warmup: 64      # fine steps with the PoseNet frozen first (paper: 0)
-coarse_t_init: search     # coarse t_z bias = the speed the labels imply (paper: 0)
-fine_depth_init: labels   # the fresh fine DepthNet starts at the data's median depth (paper: as built)
-fine_max_depth: auto      # 2 f t: points beyond move < 0.5 px (paper: max_depth)
-# paper_recipe: true      # the paper's values of the six keys above, in one switch
+# The stage starts and fine learning rates are the toolkit's defaults (docs/reproduce.md, deviations);
+# left unset here so that paper_recipe=true switches them all (a key set here or on the command line
+# wins over the recipe):
+#   lr_fine: 1.0e-6         PoseNet in fine (paper 1e-5: drifts off coarse's metric scale, measured)
+#   lr_fine_depth: 1.0e-4   DepthNet in fine (paper: = lr_fine)
+#   coarse_t_init: search   coarse t_z bias = the speed the labels imply (paper: 0)
+#   fine_depth_init: labels the fresh fine DepthNet starts at the data's median depth (paper: as built)
+#   fine_max_depth: auto    2 f t: points beyond move < 0.5 px (paper: max_depth)
+fine_pose_warmup: 8        # fine steps with the PoseNet frozen first: shorter than this demo's 16-step
+                           # fine stage (the default 64 would freeze it throughout; paper: 0)
+# paper_recipe: true      # the paper's values of these keys, in one switch (fine_pose_warmup stays 8:
+                           # it is set here; add fine_pose_warmup=0 for the paper's)
 # fine_depth_source: pseudo  # the paper's Ours1: fine keeps the pseudo labels, PoseNet only
 lambda_pho: 1.0
 lambda_gc: 0.5

@@ -19,13 +19,16 @@ epochs_coarse: 50         # the paper's schedule: 200 epochs of 1000 windows in 
 epochs_fine: 150          # ... and the rest fine (pose about 50, depth about 90 of them in the paper)
 lr_depth_pretrain: 1.0e-4
 lr_coarse: 1.0e-4
-lr_fine: 1.0e-6           # PoseNet in fine (paper 1e-5: drifts off coarse's metric scale, measured)
-lr_fine_depth: 1.0e-4     # DepthNet in fine (paper: = lr_fine)
-fine_pose_warmup: 64      # fine steps with the PoseNet frozen first (paper: 0)
-coarse_t_init: search     # coarse t_z bias = the speed the labels imply (paper: 0)
-fine_depth_init: labels   # the fresh fine DepthNet starts at the data's median depth (paper: as built)
-fine_max_depth: auto      # 2 f t: points beyond move < 0.5 px (paper: max_depth)
-# paper_recipe: true      # the paper's values of the six keys above, in one switch
+# The stage starts and fine learning rates are the toolkit's defaults (docs/reproduce.md, deviations);
+# left unset here so that paper_recipe=true switches them all (a key set here or on the command line
+# wins over the recipe):
+#   lr_fine: 1.0e-6         PoseNet in fine (paper 1e-5: drifts off coarse's metric scale, measured)
+#   lr_fine_depth: 1.0e-4   DepthNet in fine (paper: = lr_fine)
+#   fine_pose_warmup: 64    fine steps with the PoseNet frozen first (paper: 0)
+#   coarse_t_init: search   coarse t_z bias = the speed the labels imply (paper: 0)
+#   fine_depth_init: labels the fresh fine DepthNet starts at the data's median depth (paper: as built)
+#   fine_max_depth: auto    2 f t: points beyond move < 0.5 px (paper: max_depth)
+# paper_recipe: true      # the paper's values of these keys, in one switch
 betas: [0.9, 0.999]
 lambda_pho: 1.0
 lambda_gc: 0.5

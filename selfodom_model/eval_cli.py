@@ -142,7 +142,9 @@ def ate(
 
 @app.command("depth")
 def depth(
-    depth_model: Path = typer.Argument(..., help="TorchScript model: (B,3,H,W) [0,1] -> depth (B,1,H,W) m"),
+    depth_model: Path = typer.Argument(
+        ..., help="TorchScript model ((B,3,H,W) [0,1] -> depth (B,1,H,W) m), or a RUN folder / checkpoint .pt"
+    ),
     shards: Path = typer.Argument(..., help="SHARDS root (with index.json)"),
     split: str = typer.Option("test", help="split to evaluate"),
     sequences: list[str] = typer.Option(None, "--sequences", "-s", help="restrict to these sequence ids"),
@@ -152,6 +154,11 @@ def depth(
     json_file: Path = typer.Option(None, "--json"),
     png_dir: Path = typer.Option(None, "--png-dir", help="write colour-mapped depth PNGs for a few frames"),
     n_png: int = typer.Option(4, "--n-png", help="PNGs per sequence"),
+    checkpoint: str | None = typer.Option(
+        None,
+        "--checkpoint",
+        help="best | last: the DepthNet of which checkpoint of a RUN folder (default: best.pt where present)",
+    ),
 ) -> None:
     """Abs Rel, Sq Rel, RMSE, RMSE log, δ<1.25^k against lidar_depth: metric and median-scaled; ε μ/σ."""
     from selfodom_model.evaluate import runner, tables
@@ -168,9 +175,13 @@ def depth(
             device=device,
             png_dir=png_dir,
             n_png=n_png,
+            checkpoint=checkpoint,
         )
     except _errors() as e:
         fail(str(e))
+    if doc["checkpoint"] != str(depth_model) or doc["checkpoint_note"]:
+        note = f" ({doc['checkpoint_note']})" if doc["checkpoint_note"] else ""
+        typer.echo(f"checkpoint: {doc['checkpoint']}{note}")
     ov = doc["overall"]
     header, rows = tables.depth_rows({"metric (none)": ov["metric"], "median": ov["median_scaled"]})
     crop = "on" if eigen_crop else "off"
@@ -201,6 +212,11 @@ def predict(
     stride: int = typer.Option(1, min=1, help="window stride (frames)"),
     batch_size: int = typer.Option(8, min=1),
     device: str = typer.Option("cpu"),
+    checkpoint: str | None = typer.Option(
+        None,
+        "--checkpoint",
+        help="best | last: which checkpoint of a RUN folder (default: best.pt where present, else last.pt)",
+    ),
 ) -> None:
     """Run PoseNet over sliding windows of every sequence and write KITTI and TUM trajectories."""
     from selfodom_model.evaluate.predict import run_predict
@@ -218,9 +234,12 @@ def predict(
             batch_size=batch_size,
             device=device,
             policy=policy,
+            checkpoint=checkpoint,
         )
     except errors as e:
         fail(str(e))
+    note = f" ({summary['checkpoint_note']})" if summary["checkpoint_note"] else ""
+    typer.echo(f"checkpoint: {summary['checkpoint']}{note}")
     for name, s in summary["sequences"].items():
         typer.echo(f"{name}: {s['frames']} frames, {s['windows']} windows -> {s['files']['kitti']}")
 

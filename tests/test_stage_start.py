@@ -123,7 +123,7 @@ def test_fine_with_pseudo_depths_trains_the_posenet_alone(shards, tmp_path):
     out = train(tiny(root, run, stage="all", fine_depth_source="pseudo", export=True))
     fine = steps(run, "fine")
     assert fine and all("bwd" in r and "lr_depth" not in r for r in fine)  # refine loss, one lr group
-    assert fine[0]["lr"] == 1e-6 and fine[0]["valid_bwd"] > 0.5  # no warm-up; metric labels both ways
+    assert fine[0]["lr"] == 1e-5 and fine[0]["valid_bwd"] > 0.5  # paper rate, no warm-up; metric both ways
     recs = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert not [r for r in recs if r["event"] == "init" and r["stage"] == "fine"]  # no DepthNet start
     coarse_d, fine_d = (read_weights(run / s / "export" / "depth.ts", "depthnet") for s in ("coarse", "fine"))

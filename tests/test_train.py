@@ -186,7 +186,7 @@ def test_cli_default_stops_without_labels(unlabelled, tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_load_posenet_and_foreign_weights(straight, shards, tmp_path):
-    net, cfg = load_posenet(straight.run_dir)
+    net, cfg = load_posenet(straight.run_dir, checkpoint="last")  # the final network (default: best.pt)
     assert cfg.window == 3 and (cfg.height, cfg.width) == (H, W) and cfg.use_imu and cfg.pose_hidden == 32
     ref = straight.posenet.state_dict()
     for k, v in net.state_dict().items():

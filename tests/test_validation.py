@@ -97,12 +97,8 @@ def test_fine_drift_from_coarse_warns(shards, tmp_path, caplog):
     train(tiny(shards, run, stage="all", val_sequences=["b"], fine_drift_warn=0.0, diag_every=1))
     val = records(run, "val")
     assert {v["stage"] for v in val} == {"coarse", "fine"}
-    warn = records(run, "warning")
-    assert (
-        warn
-        and "losing the metric scale" in warn[0]["message"]
-        and "from the coarse stage" in warn[0]["message"]
-    )
+    warn = [w for w in records(run, "warning") if "losing the metric scale" in w["message"]]
+    assert warn and "from the coarse stage" in warn[0]["message"]  # (the other: the warm-up covers fine)
     assert "losing the metric scale" in caplog.text
 
 

@@ -15,11 +15,20 @@ import numpy as np
 from selfodom_model.evaluate.depth import MAX_DEPTH, MIN_DEPTH, DepthAccumulator, DepthInputError
 
 
-def load_depth_model(path: str | Path, device: str = "cpu") -> Any:
-    """The TorchScript depth model at ``path`` (eval mode); DepthInputError naming the file when it is
+def load_depth_model(path: str | Path, device: str = "cpu", checkpoint: str | None = None) -> Any:
+    """The depth model at ``path`` (eval mode): a TorchScript file, or the DepthNet of a RUN folder
+    (``checkpoint`` best | last, None = best where present) or trainer checkpoint
+    (:func:`selfodom_model.runtime.weights.load_depthnet`); DepthInputError naming the file when it is
     missing or unreadable."""
-    from selfodom_model.runtime.torchscript import load_torchscript
+    from selfodom_model.runtime.torchscript import is_torchscript, load_torchscript
+    from selfodom_model.runtime.weights import CheckpointError, load_depthnet
 
+    p = Path(path)
+    if p.is_dir() or (p.is_file() and not is_torchscript(p) and p.suffix in (".pt", ".pth")):
+        try:
+            return load_depthnet(p, device, checkpoint)[0]
+        except CheckpointError as e:
+            raise DepthInputError(str(e)) from None
     return load_torchscript(
         path,
         device,
@@ -68,15 +77,26 @@ def evaluate_depth_model(
     min_depth: float = MIN_DEPTH,
     max_depth: float = MAX_DEPTH,
     progress: bool = True,
+    checkpoint: str | None = None,
 ) -> dict[str, Any]:
     """Metric and median-scaled depth errors and ε statistics over every frame of the split.
 
-    Returns ``{"model", "split", "overall": summary, "sequences": {name: summary}, "png": [...]}``
-    where a summary is ``DepthAccumulator.summary()``.
+    ``model_path``: a TorchScript depth model, or a RUN folder / trainer checkpoint whose DepthNet is
+    evaluated (``checkpoint`` best | last for a RUN folder, None = best where present). Returns ``{"model",
+    "checkpoint", "split", "overall": summary, "sequences": {name: summary}, "png": [...]}`` where a
+    summary is ``DepthAccumulator.summary()``.
     """
     from selfodom_data.shards import open_stores
+    from selfodom_model.runtime.weights import CheckpointError, choose_checkpoint
 
-    model = load_depth_model(model_path, device)
+    model = load_depth_model(model_path, device, checkpoint)
+    used, note = str(model_path), ""
+    if Path(model_path).is_dir():
+        try:
+            chosen, note = choose_checkpoint(model_path, checkpoint)
+        except CheckpointError as e:  # pragma: no cover - load_depth_model raised first
+            raise DepthInputError(str(e)) from None
+        used = str(chosen)
     stores = open_stores(shards, split=split, sequences=sequences)
     if not stores:
         raise DepthInputError(
@@ -135,6 +155,8 @@ def evaluate_depth_model(
         bar.close()
     return {
         "model": str(model_path),
+        "checkpoint": used,
+        "checkpoint_note": note.strip(" ()"),
         "shards": str(shards),
         "split": split,
         "overall": overall.summary(),

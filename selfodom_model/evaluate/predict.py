@@ -320,9 +320,10 @@ def run_predict(
     device: str = "cpu",
     policy: str = "once",
     progress: bool = True,
+    checkpoint: str | None = None,
 ) -> dict[str, Any]:
-    """Load a trained PoseNet (``selfodom_model.runtime.weights.load_posenet``) and predict every selected
-    store.
+    """Load a trained PoseNet (``selfodom_model.runtime.weights.load_posenet``: of a RUN folder
+    ``checkpoint`` best | last, None = best where present) and predict every selected store.
 
     Window length, resolution and ``imu_frame`` come from what the file records of its training (a
     trainer checkpoint's config, an export's metadata: :class:`~selfodom_model.runtime.weights.PoseFeed`);
@@ -333,7 +334,7 @@ def run_predict(
 
     if policy not in POLICIES:
         raise ValueError(f"unknown chaining policy {policy!r} (choose from {', '.join(POLICIES)})")
-    posenet, feed = load_posenet(run_or_ckpt)
+    posenet, feed = load_posenet(run_or_ckpt, checkpoint=checkpoint)
     posenet = posenet.to(device)
     window, size, imu_frame = feed.window, feed.size, feed.imu_frame
     stores = open_stores(shards, split=split, sequences=sequences)
@@ -342,7 +343,8 @@ def run_predict(
             f"{shards}: no sequences with split {split!r}" + (f" among {sequences}" if sequences else "")
         )
     summary: dict[str, Any] = {
-        "checkpoint": str(run_or_ckpt),
+        "checkpoint": str(feed.path),
+        "checkpoint_note": feed.note.strip(" ()"),
         "shards": str(shards),
         "split": split,
         "policy": policy,

@@ -20,7 +20,7 @@ from typing import Any
 
 import torch
 
-from selfodom_model.networks import PoseNet
+from selfodom_model.networks import DepthNet, PoseNet
 
 from .torchscript import META_FILE, is_torchscript, load_torchscript
 
@@ -29,18 +29,24 @@ __all__ = [
     "CheckpointError",
     "load_file",
     "is_trainer_checkpoint",
+    "CHECKPOINTS",
     "resolve_checkpoint",
+    "choose_checkpoint",
     "extract_state_dict",
     "load_weights",
+    "weights_file",
     "read_weights",
+    "weights_record",
     "load_strict",
     "POSENET_OPTIONS",
     "posenet_kwargs_from_state_dict",
     "PoseFeed",
     "load_posenet",
+    "load_depthnet",
 ]
 
 CHECKPOINT_FORMAT = "selfodom-train-checkpoint-v1"
+CHECKPOINTS = ("best", "last")  # RUN/checkpoints/best.pt (lowest validation loss), last.pt (the latest)
 
 POSENET_OPTIONS = (
     "use_imu",
@@ -60,13 +66,14 @@ class CheckpointError(RuntimeError):
     """A checkpoint or weights file is missing, unreadable or holds no matching weights."""
 
 
-def load_file(path: str | Path) -> Any:
-    """``torch.load`` (CPU, weights only); CheckpointError naming the file when missing or unreadable."""
+def load_file(path: str | Path, mmap: bool = False) -> Any:
+    """``torch.load`` (CPU, weights only; ``mmap``: tensors mapped, not read, for a look at the small
+    entries); CheckpointError naming the file when missing or unreadable."""
     p = Path(path)
     if not p.is_file():
         raise CheckpointError(f"{p}: checkpoint file not found")
     try:
-        return torch.load(p, map_location="cpu", weights_only=True)
+        return torch.load(p, map_location="cpu", weights_only=True, mmap=mmap)
     except Exception as e:  # noqa: BLE001
         raise CheckpointError(f"{p}: not a readable torch checkpoint ({type(e).__name__}: {e})") from e
 
@@ -75,17 +82,32 @@ def is_trainer_checkpoint(obj: Any) -> bool:
     return isinstance(obj, dict) and obj.get("format") == CHECKPOINT_FORMAT
 
 
-def resolve_checkpoint(run_or_ckpt: str | Path) -> Path:
-    """A RUN folder -> its ``checkpoints/last.pt``; a file -> itself."""
+def resolve_checkpoint(run_or_ckpt: str | Path, checkpoint: str = "last") -> Path:
+    """A RUN folder -> its ``checkpoints/<checkpoint>.pt`` (``last`` also accepts a bare ``model.pt``);
+    a file -> itself."""
+    if checkpoint not in CHECKPOINTS:
+        raise CheckpointError(f"checkpoint {checkpoint!r}: must be one of {', '.join(CHECKPOINTS)}")
     p = Path(run_or_ckpt)
     if p.is_dir():
-        for c in (p / "checkpoints" / "last.pt", p / "model.pt"):
+        found = [p / "checkpoints" / f"{checkpoint}.pt"] + ([p / "model.pt"] if checkpoint == "last" else [])
+        for c in found:
             if c.is_file():
                 return c
-        raise CheckpointError(f"{p}: no checkpoints/last.pt in this run folder")
+        raise CheckpointError(f"{p}: no checkpoints/{checkpoint}.pt in this run folder")
     if not p.is_file():
         raise CheckpointError(f"{p}: checkpoint file or run folder not found")
     return p
+
+
+def choose_checkpoint(run_or_ckpt: str | Path, checkpoint: str | None = None) -> tuple[Path, str]:
+    """The checkpoint to evaluate and a note on the choice: ``checkpoint`` None = ``best`` where the RUN
+    folder has one, else ``last`` (note ``" (no best.pt)"``); a file is itself whatever ``checkpoint``."""
+    p = Path(run_or_ckpt)
+    if checkpoint is None:
+        if p.is_dir() and not (p / "checkpoints" / "best.pt").is_file():
+            return resolve_checkpoint(p, "last"), " (no best.pt)"
+        checkpoint = "best" if p.is_dir() else "last"
+    return resolve_checkpoint(p, checkpoint), ""
 
 
 def _strip(sd: dict[str, Any]) -> dict[str, Any]:
@@ -128,15 +150,49 @@ def _load_ts(path: Path, extra_files: dict[str, str] | None = None) -> torch.jit
     return load_torchscript(path, "cpu", extra_files=extra_files, error=CheckpointError)
 
 
-def read_weights(path: str | Path, which: str) -> dict[str, torch.Tensor]:
-    """``which`` ("posenet" | "depthnet") weights from a RUN folder, trainer checkpoint, plain state dict
-    or an exported TorchScript file (``depth.ts`` / ``pose.ts``)."""
+def weights_file(path: str | Path, which: str) -> Path:
+    """The file :func:`read_weights` reads: a RUN folder's ``checkpoints/last.pt`` (else its
+    ``export/pose.ts`` / ``depth.ts``), any other path itself (CheckpointError when missing)."""
     p = Path(path)
     if p.is_dir():
         ts = p / "export" / ("pose.ts" if which == "posenet" else "depth.ts")
         p = resolve_checkpoint(p) if (p / "checkpoints" / "last.pt").is_file() or not ts.is_file() else ts
     if not p.is_file():
         raise CheckpointError(f"{p}: weights file not found")
+    return p
+
+
+def weights_record(path: str | Path, which: str) -> dict[str, Any]:
+    """What the file of :func:`weights_file` records beside its weights: ``file``; ``kind``
+    (``trainer`` | ``torchscript`` | ``state dict``); a trainer checkpoint's ``config``, ``stages`` (those
+    done and the one it was saved in) and ``depth_range`` [min, max] m; an export's metadata as ``meta``
+    and, for a depth export, its ``depth_range``."""
+    p = weights_file(path, which)
+    rec: dict[str, Any] = {"file": p}
+    if is_torchscript(p):
+        extra = {META_FILE: ""}
+        _load_ts(p, extra)
+        meta = json.loads(extra[META_FILE] or "{}")
+        rec.update(kind="torchscript", meta=meta)
+        if meta.get("min_depth") is not None and meta.get("max_depth") is not None:
+            rec["depth_range"] = [float(meta["min_depth"]), float(meta["max_depth"])]
+        return rec
+    obj = load_file(p, mmap=True)
+    if not is_trainer_checkpoint(obj):
+        return {**rec, "kind": "state dict"}
+    stages = list(obj.get("stages_done") or [])
+    if obj.get("stage") and obj["stage"] not in stages:
+        stages.append(obj["stage"])
+    rec.update(kind="trainer", config=dict(obj.get("config") or {}), stages=stages)
+    if obj.get("depth_range"):
+        rec["depth_range"] = [float(v) for v in obj["depth_range"]]
+    return rec
+
+
+def read_weights(path: str | Path, which: str) -> dict[str, torch.Tensor]:
+    """``which`` ("posenet" | "depthnet") weights from a RUN folder, trainer checkpoint, plain state dict
+    or an exported TorchScript file (``depth.ts`` / ``pose.ts``)."""
+    p = weights_file(path, which)
     if is_torchscript(p):
         sd = dict(_load_ts(p).state_dict())
         if which == "depthnet" and sd and all(k.startswith("net.") for k in sd):
@@ -186,6 +242,7 @@ class PoseFeed:
     """How to feed a trained PoseNet: what its training fed it, as far as the file records it."""
 
     path: Path  # the file the weights were read from
+    note: str = ""  # on the choice of the checkpoint (" (no best.pt)")
     window: int | None = None  # frames per window (None: not recorded; use the shards' window_length)
     height: int | None = None  # training resolution (None: not recorded; the shards' resolution)
     width: int | None = None
@@ -197,17 +254,16 @@ class PoseFeed:
         return (int(self.height), int(self.width)) if self.height and self.width else None
 
 
-def load_posenet(run_or_ckpt: str | Path, device: str | torch.device = "cpu") -> tuple[PoseNet, PoseFeed]:
-    """PoseNet (eval mode) and its :class:`PoseFeed` from a RUN folder (``checkpoints/last.pt``), a trainer
-    checkpoint, an exported ``pose.ts`` or a plain PoseNet state dict (options inferred from its keys).
+def load_posenet(
+    run_or_ckpt: str | Path, device: str | torch.device = "cpu", checkpoint: str | None = None
+) -> tuple[PoseNet, PoseFeed]:
+    """PoseNet (eval mode) and its :class:`PoseFeed` from a RUN folder (``checkpoint``: ``best`` | ``last``;
+    None = ``best`` where present, else ``last``: :func:`choose_checkpoint`), a trainer checkpoint, an
+    exported ``pose.ts`` or a plain PoseNet state dict (options inferred from its keys).
 
     A trainer checkpoint records the whole training config (window, resolution, IMU frame); an export
     records window and resolution in its metadata; a plain state dict records none of them."""
-    p = Path(run_or_ckpt)
-    if p.is_dir():
-        p = resolve_checkpoint(p)
-    if not p.is_file():
-        raise CheckpointError(f"{p}: checkpoint file or run folder not found")
+    p, note = choose_checkpoint(run_or_ckpt, checkpoint)
     config: dict[str, Any] = {}
     if is_torchscript(p):
         meta_extra = {META_FILE: ""}
@@ -236,6 +292,7 @@ def load_posenet(run_or_ckpt: str | Path, device: str | torch.device = "cpu") ->
 
     feed = PoseFeed(
         path=p,
+        note=note,
         window=num("window"),
         height=num("height"),
         width=num("width"),
@@ -243,3 +300,24 @@ def load_posenet(run_or_ckpt: str | Path, device: str | torch.device = "cpu") ->
         config=config,
     )
     return net.to(device).eval(), feed
+
+
+def load_depthnet(
+    run_or_ckpt: str | Path, device: str | torch.device = "cpu", checkpoint: str | None = None
+) -> tuple[torch.nn.Module, Path, str]:
+    """A trained DepthNet (eval mode; ``forward(image (B,3,H,W) in [0,1]) -> depth (B,1,H,W)`` m, the
+    depth-model contract), the file it came from and a note on the choice: a RUN folder (``checkpoint``
+    best | last, None = best where present: :func:`choose_checkpoint`), a trainer checkpoint (its
+    ``depth_range``), an exported ``depth.ts`` (loaded as it is) or a plain DepthNet state dict (range
+    0.1-100 m)."""
+    p, note = choose_checkpoint(run_or_ckpt, checkpoint)
+    if is_torchscript(p):
+        return load_torchscript(p, device, error=CheckpointError), p, note
+    obj = load_file(p)
+    sd = extract_state_dict(obj, "depthnet")
+    if sd is None:
+        raise CheckpointError(f"{p}: holds no DepthNet weights")
+    lo, hi = (obj.get("depth_range") if is_trainer_checkpoint(obj) else None) or (0.1, 100.0)
+    net = DepthNet(min_depth=float(lo), max_depth=float(hi), num_scales=1)
+    load_strict(net, sd, f"{p} depthnet")
+    return net.to(device).eval(), p, note

@@ -26,6 +26,20 @@ from .stage_specs import RUNS, STAGE_SPECS, stage_spec
 
 STAGES = tuple(RUNS)  # all (= coarse then fine), coarse, fine, depth-pretrain
 TRAIN_STAGES = tuple(STAGE_SPECS)
+# The smallest training height and width the networks take, found by trying (tests/test_trainer_defects.py):
+# ResNet18's 1/32 feature map (ceil(H/32)) must be >= 2 pixels for the DepthNet decoder's reflection padding.
+MIN_SIZE = 33
+# paper_recipe=true: the paper's values of the keys where the toolkit's defaults differ (docs/reproduce.md);
+# a key set explicitly (YAML or override) keeps its value.
+PAPER_RECIPE: dict[str, Any] = {
+    "lr_fine": 1e-5,
+    "lr_fine_depth": None,
+    "fine_pose_warmup": 0,
+    "coarse_t_init": "paper",
+    "fine_depth_init": "paper",
+    "fine_max_depth": "paper",
+}
+INTERNAL = ("explicit",)  # Config fields that are not options (never in YAML, overrides or config.yaml)
 PIPELINES_DIR = Path(__file__).resolve().parents[2] / "pipelines"  # the repository's (source tree)
 
 
@@ -87,7 +101,8 @@ class Config:
     fine_max_depth: str = "auto"  # auto: 2 f t (points beyond move < 0.5 px) | paper: max_depth | metres
     fine_depth_source: str = "network"  # network: DepthNet from scratch (paper's Ours) | pseudo: the
     # depths stay the pseudo labels, PoseNet only (paper's Ours1, the ablation without DepthNet)
-    paper_recipe: bool = False  # true: the paper's values of the six keys above
+    paper_recipe: bool = False  # true: the paper's values of the six keys above (PAPER_RECIPE), except
+    # where a key is set explicitly; fine_depth_source=pseudo alone sets lr_fine to the paper's 1e-5 likewise
     betas: list[float] = field(default_factory=lambda: [0.9, 0.999])  # Adam
     weight_decay: float = 0.0
     grad_clip: float = 0.0  # max gradient norm; 0 = off
@@ -112,6 +127,16 @@ class Config:
     image_every: int = 250  # steps between TensorBoard images
     tensorboard: bool = True  # write TensorBoard events when tensorboard is installed
     progress: bool = True  # tqdm progress bar
+    # ---------------------------------------------------------------- not an option
+    explicit: frozenset[str] = field(default_factory=frozenset, repr=False, compare=False)
+    # the keys set explicitly (YAML, flags, overrides; in Python, values that differ from the defaults):
+    # a recipe (paper_recipe, fine_depth_source=pseudo) leaves them as they are
+
+    def __post_init__(self) -> None:
+        changed = {
+            f.name for f in fields(self) if f.name not in INTERNAL and getattr(self, f.name) != _default(f)
+        }
+        self.explicit = frozenset(self.explicit) | changed
 
     # ---------------------------------------------------------------- helpers
     def epochs(self, stage: str) -> int:
@@ -136,7 +161,16 @@ class Config:
         return list(RUNS[self.stage])
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        d = asdict(self)
+        for k in INTERNAL:
+            d.pop(k)
+        return d
+
+    def _apply_recipe(self, values: dict[str, Any]) -> None:
+        """Set ``values`` on the keys not set explicitly (idempotent: ``validate`` may run again)."""
+        for k, v in values.items():
+            if k not in self.explicit:
+                setattr(self, k, v)
 
     def validate(self) -> Config:
         """Check value ranges; raises ConfigError with the offending key."""
@@ -156,14 +190,15 @@ class Config:
             bad("height", "set both height and width, or neither")
         for k in ("height", "width"):
             v = getattr(self, k)
-            if v is not None and v < 8:
-                bad(k, "must be >= 8 pixels")
+            if v is not None and v < MIN_SIZE:
+                bad(k, f"too small for the networks: they need at least {MIN_SIZE} pixels")
         for k in ("epoch_size", "batch_size"):
             if getattr(self, k) < 1:
                 bad(k, "must be >= 1")
-        if self.paper_recipe:  # the paper's settings of what the toolkit changed (docs/training.md)
-            self.lr_fine, self.lr_fine_depth, self.fine_pose_warmup = 1e-5, None, 0
-            self.coarse_t_init, self.fine_depth_init, self.fine_max_depth = "paper", "paper", "paper"
+        if self.paper_recipe:  # the paper's settings of what the toolkit changed (docs/reproduce.md)
+            self._apply_recipe(PAPER_RECIPE)
+        if self.fine_depth_source == "pseudo":  # the paper ran Ours1 at Ours3's fine rate
+            self._apply_recipe({"lr_fine": PAPER_RECIPE["lr_fine"]})
         if self.coarse_t_init not in ("search", "paper"):
             bad("coarse_t_init", "must be search or paper")
         if self.fine_depth_source not in ("network", "pseudo"):
@@ -198,9 +233,15 @@ class Config:
 
 
 # -------------------------------------------------------------------------------------- type coercion
+def _default(f: dataclasses.Field) -> Any:
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return f.default
+
+
 def _field_types() -> dict[str, Any]:
     hints = typing.get_type_hints(Config)
-    return {f.name: hints[f.name] for f in fields(Config)}
+    return {f.name: hints[f.name] for f in fields(Config) if f.name not in INTERNAL}
 
 
 def _coerce(key: str, value: Any, tp: Any) -> Any:
@@ -246,14 +287,15 @@ def _coerce(key: str, value: Any, tp: Any) -> Any:
 
 
 def _unknown(key: str, where: str) -> ConfigError:
-    names = [f.name for f in fields(Config)]
+    names = list(_field_types())
     close = difflib.get_close_matches(key, names, n=1)
     hint = f" (did you mean {close[0]!r}?)" if close else ""
     return ConfigError(f"{where}: unknown config option {key!r}{hint}")
 
 
 def update_config(cfg: Config, values: dict[str, Any], where: str = "overrides") -> Config:
-    """Return a copy of ``cfg`` with ``values`` applied (coerced to the field types)."""
+    """Return a copy of ``cfg`` with ``values`` applied (coerced to the field types); their keys count as
+    explicit (``Config.explicit``: a recipe leaves them as they are)."""
     types_ = _field_types()
     new = dataclasses.replace(cfg)
     for key, value in values.items():
@@ -261,6 +303,7 @@ def update_config(cfg: Config, values: dict[str, Any], where: str = "overrides")
         if k not in types_:
             raise _unknown(key, where)
         setattr(new, k, _coerce(k, value, types_[k]))
+        new.explicit = new.explicit | {k}
     return new
 
 
@@ -309,7 +352,7 @@ def save_config(cfg: Config, path: str | Path) -> Path:
 
 def config_from_dict(d: dict[str, Any]) -> Config:
     """Rebuild a Config from ``to_dict()`` output, ignoring keys this version does not know."""
-    known = {f.name for f in fields(Config)}
+    known = set(_field_types())
     return update_config(Config(), {k: v for k, v in d.items() if k in known}, where="checkpoint config")
 
 

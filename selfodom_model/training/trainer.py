@@ -45,7 +45,7 @@ from selfodom_model.atomic import atomic_write
 from selfodom_model.networks import DepthNet, PoseNet
 
 from . import checkpoint as ck
-from .config import Config, save_config
+from .config import MIN_SIZE, Config, config_from_dict, save_config
 from .data import EpochSampler, WindowDataset, check_labels, imu_statistics, make_loader
 from .distributed import (
     DistInfo,
@@ -62,9 +62,9 @@ from .imagenet import resolve_imagenet_weights
 from .runlog import MetricsLog, StopFlag
 from .stage_specs import StageSpec, stage_spec
 from .stage_start import auto_max_depth, init_depth_scale, metric_depth_median, search_forward_speed
-from .stages import stage_loss, translation_ratio
+from .stages import stage_loss, steps_per_epoch, translation_ratio
 from .validation import evaluation_indices, validate
-from .weights import build_depthnet, build_posenet, load_strict, read_weights
+from .weights import build_depthnet, build_posenet, load_strict, read_weights, weights_record
 
 __all__ = ["train", "Trainer", "RunResult", "seed_everything"]
 
@@ -162,6 +162,7 @@ class Trainer:
         self.imu_samples = 11
         self.best: dict[str, Any] = {}  # stage, loss, epoch, step of RUN/checkpoints/best.pt
         self.val_ref: float | None = None  # coarse's last validation ratio (fine's drift reference)
+        self.depth_kept: dict[str, Any] | None = None  # a trained DepthNet loaded by init_from (kept)
 
     # ------------------------------------------------------------------------------------------- run
     def run(self) -> RunResult:
@@ -238,6 +239,12 @@ class Trainer:
         probe dataset (fine-stage windows) that they came from."""
         cfg = self.cfg
         probe = self._dataset(labels=False)
+        if min(probe.size) < MIN_SIZE:  # the shards' own resolution (a set height/width: Config.validate)
+            h, w = probe.size
+            raise TrainError(
+                f"{cfg.shards}: training size {h}x{w} (the shards' resolution) is too small for the "
+                f"networks: they need at least {MIN_SIZE} pixels a side (set height and width)"
+            )
         cfg.height, cfg.width = probe.size
         self.imu_samples = int(probe[0]["imu"].shape[1]) if len(probe) else 11
         self.log = MetricsLog(self.run_dir, self.dist.main, cfg.tensorboard)
@@ -265,6 +272,7 @@ class Trainer:
             self.step = int(resume_ckpt["step"])
             self.best = dict(resume_ckpt.get("best") or {})
             self.val_ref = resume_ckpt.get("val_ref")
+            self.depth_kept = resume_ckpt.get("depth_kept")
             if resume_ckpt.get("depth_range"):  # fine_max_depth=auto may have changed it
                 self.depthnet.min_depth, self.depthnet.max_depth = (
                     float(v) for v in resume_ckpt["depth_range"]
@@ -281,11 +289,34 @@ class Trainer:
                 load_strict(
                     self.depthnet, read_weights(cfg.init_from, "depthnet"), f"{cfg.init_from} depthnet"
                 )
+                self.depth_kept = self._loaded_depth(cfg.init_from)
         elif cfg.use_imu and cfg.imu_normalize:
             mean, std = imu_statistics(probe, cfg.imu_frame)
             self.posenet.set_imu_normalization(mean, std)
         if self.dist.rank > 0:  # ranks share the initial weights (DDP broadcasts) but not dropout draws
             seed_everything(cfg.seed + 1_000_003 * self.dist.rank)
+
+    def _loaded_depth(self, path: str) -> dict[str, Any] | None:
+        """A DepthNet just loaded from ``path``: when it was trained (a trainer checkpoint whose stages
+        trained one; any other file holding DepthNet weights is taken as trained), its range (the file's,
+        where recorded) is set and what was kept is returned; None for an untrained one (a coarse run's),
+        which the stage then starts like a fresh one."""
+        rec = weights_record(path, "depthnet")
+        if rec["kind"] == "trainer":
+            run_cfg = config_from_dict(rec["config"])
+            stages = [s for s in rec["stages"] if "depthnet" in stage_spec(s).trains(run_cfg)]
+            if not stages:
+                return None
+        else:
+            stages = []
+        if rec.get("depth_range"):
+            self.depthnet.min_depth, self.depthnet.max_depth = (float(v) for v in rec["depth_range"])
+        return {
+            "from": str(rec["file"]),
+            "trained_in": ",".join(stages) or rec["kind"],
+            "min_depth": float(self.depthnet.min_depth),
+            "max_depth": float(self.depthnet.max_depth),
+        }
 
     @property
     def held_out(self) -> bool:
@@ -345,6 +376,7 @@ class Trainer:
         opt = self._make_optimizer(spec)
         start_epoch, skip_batches = (0, 0) if ckpt is None else self._resume_stage(spec, ckpt, opt)
         st = self._stage(spec, ds, opt)
+        self._check_warmup(st)
         path = None
         for epoch in range(start_epoch, st.n_epochs):
             path = self._run_epoch(st, epoch, skip_batches)
@@ -367,8 +399,12 @@ class Trainer:
                 )
             load_strict(self.posenet, read_weights(src, "posenet"), f"{src}")
         if spec.depth_start and not spec.label_depths(cfg):  # (labels: no DepthNet to start)
-            if cfg.depth_init:
+            if cfg.depth_init:  # a loaded DepthNet keeps its scale and range
                 load_strict(self.depthnet, read_weights(cfg.depth_init, "depthnet"), f"{cfg.depth_init}")
+                kept = self._loaded_depth(cfg.depth_init)
+                self._log_init(spec.name, "DepthNet from depth_init", kept or {"from": cfg.depth_init})
+            elif self.depth_kept is not None:
+                self._log_init(spec.name, "DepthNet kept from init_from", self.depth_kept)
             else:
                 self._fresh_depth_start(spec, ds)
         if spec.pose_speed_start and cfg.coarse_t_init == "search" and not cfg.init_from:
@@ -535,6 +571,19 @@ class Trainer:
         if bar is not None:
             bar.close()
         return self._end_epoch(st, epoch, epoch_sums)
+
+    def _check_warmup(self, st: _Stage) -> None:
+        """Warn when the PoseNet warm-up covers every step of the stage (its PoseNet would never train)."""
+        warmup = st.spec.pose_warmup(self.cfg)
+        total = steps_per_epoch(self.cfg, self.dist.world) * st.n_epochs
+        if 0 < total <= warmup:
+            msg = (
+                f"{st.name}: {st.spec.pose_warmup_key}={warmup} covers all {total} steps of the stage "
+                f"({st.spec.epochs_key}={st.n_epochs}): the PoseNet never trains; lower "
+                f"{st.spec.pose_warmup_key} or raise {st.spec.epochs_key}"
+            )
+            logger.warning(msg)
+            self.log.write({"event": "warning", "stage": st.name, "step": self.step, "message": msg})
 
     def _pose_warmup(self, st: _Stage, stage_step: int) -> None:
         """Fine: the PoseNet's lr is 0 for the first ``fine_pose_warmup`` steps of the stage (the DepthNet
@@ -709,6 +758,7 @@ class Trainer:
             "best": dict(self.best),
             "val_ref": self.val_ref,
             "depth_range": [self.depthnet.min_depth, self.depthnet.max_depth],
+            **({"depth_kept": dict(self.depth_kept)} if self.depth_kept is not None else {}),
         }
         path = ck.save_checkpoint(state, self.run_dir / "checkpoints" / "last.pt")
         if best:

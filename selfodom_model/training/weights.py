@@ -18,6 +18,7 @@ from selfodom_model.runtime.weights import (
     load_strict,
     posenet_kwargs_from_state_dict,
     read_weights,
+    weights_record,
 )
 
 from .config import Config, config_from_dict
@@ -27,6 +28,7 @@ __all__ = [
     "build_depthnet",
     "is_torchscript",
     "read_weights",
+    "weights_record",
     "load_strict",
     "posenet_kwargs_from_state_dict",
     "load_posenet",
@@ -52,11 +54,14 @@ def build_depthnet(cfg: Config, imagenet: Path | None = None) -> DepthNet:
     return DepthNet(min_depth=cfg.min_depth, max_depth=cfg.max_depth, imagenet_weights=imagenet, num_scales=1)
 
 
-def load_posenet(run_or_ckpt: str | Path, device: str | torch.device = "cpu") -> tuple[PoseNet, Config]:
-    """PoseNet (eval mode) and the training Config (:func:`selfodom_model.runtime.weights.load_posenet`,
-    with its feed as a Config: the checkpoint's config, else the defaults with the window and resolution
-    an export records); the network options (``use_imu``, ``lstm``, ...) are the loaded network's."""
-    net, feed = rw.load_posenet(run_or_ckpt, device)
+def load_posenet(
+    run_or_ckpt: str | Path, device: str | torch.device = "cpu", checkpoint: str | None = None
+) -> tuple[PoseNet, Config]:
+    """PoseNet (eval mode) and the training Config (:func:`selfodom_model.runtime.weights.load_posenet`:
+    of a RUN folder, ``checkpoint`` best | last, None = best where present; the feed as a Config: the
+    checkpoint's config, else the defaults with the window and resolution an export records); the network
+    options (``use_imu``, ``lstm``, ...) are the loaded network's."""
+    net, feed = rw.load_posenet(run_or_ckpt, device, checkpoint)
     cfg = config_from_dict(feed.config) if feed.config else Config()
     if feed.height is not None and feed.width is not None:
         cfg.height, cfg.width = feed.height, feed.width
