@@ -7,8 +7,9 @@ read through the real ``WindowDataset``, metric depths (the labels) and the true
 several random s; both on :func:`selfodom_model.losses.refine_loss` and on the trainer's fine-stage loss
 (:func:`selfodom_model.training.stages.stage_loss`, which is where a scale anchor would act).
 
-**Hook for a scale anchor** (issue 18, item 2): add its case to ``FINE_LOSS_CASES`` as
-``pytest.param({"<its config key>": <weight>}, False, id="anchor")``: the stage-loss test then asserts that
+**Scale anchors** (issue 18, item 2): each has its case in ``FINE_LOSS_CASES`` (``fine_scale_anchor=depth``
+here; ``pose`` needs the trainer's frozen reference PoseNet, see tests/test_scale_anchor.py), as
+``pytest.param({"<its config key>": <value>}, False, id="anchor-...")``: the stage-loss test then asserts that
 the loss *changes* with s (the anchor breaks the invariance on purpose), while the ``paper`` case (and
 ``paper_recipe=true``, which must stay the paper's loss exactly) must stay invariant. An anchor that reads
 the pseudo labels in fine finds them in the batch here (the loader is asked for them).
@@ -39,15 +40,16 @@ FINE_LOSS_CASES = [
     pytest.param({}, True, id="paper"),
     pytest.param({"paper_recipe": True}, True, id="paper_recipe"),
     pytest.param({"fine_depth_source": "pseudo"}, False, id="ours1-fixed-labels"),
+    pytest.param({"fine_scale_anchor": "depth"}, False, id="anchor-depth"),
 ]
 
 
 @pytest.fixture(scope="module")
 def batch(tmp_path_factory) -> dict[str, torch.Tensor]:
-    """Two windows of the real loader: images, K, IMU, labels (metric depth), true relative poses."""
+    """Two windows of the real loader: images, K, IMU, labels (metric depth), LIDAR, true relative poses."""
     root = tmp_path_factory.mktemp("invariance") / "shards"
     make_shards(root, {"a": "train"}, n_frames=8, height=H, width=W)
-    ds = WindowDataset(Path(root), split="train", n=N_WIN, with_labels=True)
+    ds = WindowDataset(Path(root), split="train", n=N_WIN, with_labels=True, with_lidar=True)
     return default_collate([ds[0], ds[3]])
 
 

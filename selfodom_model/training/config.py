@@ -38,6 +38,7 @@ PAPER_RECIPE: dict[str, Any] = {
     "coarse_t_init": "paper",
     "fine_depth_init": "paper",
     "fine_max_depth": "paper",
+    "fine_scale_anchor": "none",
 }
 INTERNAL = ("explicit",)  # Config fields that are not options (never in YAML, overrides or config.yaml)
 PIPELINES_DIR = Path(__file__).resolve().parents[2] / "pipelines"  # the repository's (source tree)
@@ -101,7 +102,9 @@ class Config:
     fine_max_depth: str = "auto"  # auto: 2 f t (points beyond move < 0.5 px) | paper: max_depth | metres
     fine_depth_source: str = "network"  # network: DepthNet from scratch (paper's Ours) | pseudo: the
     # depths stay the pseudo labels, PoseNet only (paper's Ours1, the ablation without DepthNet)
-    paper_recipe: bool = False  # true: the paper's values of the six keys above (PAPER_RECIPE), except
+    fine_scale_anchor: str = "none"  # none | depth | pose: a scale-only term in fine (docs/science.md)
+    fine_anchor_weight: float = 0.1  # its weight (the refine loss is blind to a common scale of D and t)
+    paper_recipe: bool = False  # true: the paper's values of the seven keys above (PAPER_RECIPE), except
     # where a key is set explicitly; fine_depth_source=pseudo alone sets lr_fine to the paper's 1e-5 likewise
     betas: list[float] = field(default_factory=lambda: [0.9, 0.999])  # Adam
     weight_decay: float = 0.0
@@ -115,7 +118,7 @@ class Config:
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     bf16: bool = True  # bf16 autocast of the networks on CUDA (losses stay float32)
-    threads: int = 0  # torch CPU threads; 0 = torch's default
+    threads: int = 0  # torch CPU threads; 0 = chosen from the usable CPUs and the load (training/threads.py)
     ddp_find_unused: bool = False  # DistributedDataParallel(find_unused_parameters=...)
     # ---------------------------------------------------------------- output and logging
     out: str = ""  # run folder; "" = runs/<date-time>
@@ -203,6 +206,10 @@ class Config:
             bad("coarse_t_init", "must be search or paper")
         if self.fine_depth_source not in ("network", "pseudo"):
             bad("fine_depth_source", "must be network or pseudo")
+        if self.fine_scale_anchor not in ("none", "depth", "pose"):
+            bad("fine_scale_anchor", "must be none, depth or pose")
+        if self.fine_anchor_weight < 0:
+            bad("fine_anchor_weight", "must be >= 0")
         if self.fine_depth_init not in ("labels", "paper"):
             bad("fine_depth_init", "must be labels or paper")
         if self.fine_max_depth not in ("auto", "paper"):

@@ -152,8 +152,7 @@ class Trainer:
         self.device = resolve_device(cfg, self.dist.local_rank)
         if self.device.type == "cuda":
             torch.cuda.set_device(self.device)
-        if cfg.threads > 0:
-            torch.set_num_threads(cfg.threads)
+        self._set_threads()
         self.amp = self.device.type == "cuda" and cfg.bf16
         self.step = 0
         self.stages_done: list[str] = []
@@ -163,6 +162,16 @@ class Trainer:
         self.best: dict[str, Any] = {}  # stage, loss, epoch, step of RUN/checkpoints/best.pt
         self.val_ref: float | None = None  # coarse's last validation ratio (fine's drift reference)
         self.depth_kept: dict[str, Any] | None = None  # a trained DepthNet loaded by init_from (kept)
+        self.pose_ref: PoseNet | None = None  # frozen PoseNet of fine_scale_anchor=pose
+
+    def _set_threads(self) -> None:
+        """torch's CPU threads: ``threads=N``, or with 0 the choice of :mod:`.threads` (kept in the run's
+        config.yaml, so that a resumed run computes with the same count)."""
+        import os
+
+        from .threads import set_torch_threads
+
+        self.cfg.threads = set_torch_threads(self.cfg.threads, int(os.environ.get("LOCAL_WORLD_SIZE", "1")))
 
     # ------------------------------------------------------------------------------------------- run
     def run(self) -> RunResult:
@@ -171,14 +180,31 @@ class Trainer:
             raise TrainError("no SHARDS folder given")
         check_labels(cfg)  # before anything is written
         leaks = self._check_leakage()
+        # the ImageNet weights of fresh networks (resume and init_from bring their own): resolved before
+        # the run folder exists, so an offline machine without the cached file gets its error first
+        fresh = not cfg.resume and not cfg.init_from
+        imagenet = resolve_imagenet_weights(cfg.imagenet_weights) if fresh else None
         self.run_dir = self._run_dir()
         ckpt_path = self.run_dir / "checkpoints" / "last.pt"
         resume_ckpt = self._resume_checkpoint(ckpt_path) if cfg.resume else None
         probe = self._open_run()
         if leaks:
             self.log.write({"event": "leakage", "allowed": True, "overlaps": leaks})
-        self._build_networks(probe, resume_ckpt, ckpt_path)
+        self._build_networks(probe, resume_ckpt, ckpt_path, imagenet)
         del probe
+        if resume_ckpt is not None and all(st in self.stages_done for st in cfg.stages()):
+            st = str(resume_ckpt["stage"])
+            logger.warning(
+                "%s: nothing to resume: the run finished stage(s) %s (%s: epoch %s of %d, step %d); "
+                "raise epochs_%s=N to train on, or start a new --out",
+                ckpt_path,
+                ", ".join(self.stages_done),
+                st,
+                resume_ckpt["epoch"],
+                cfg.epochs(st),
+                self.step,
+                st.replace("-", "_"),
+            )
         ckpt_file = None
         with StopFlag() as self.stop:
             for stage in cfg.stages():
@@ -256,14 +282,16 @@ class Trainer:
         return probe
 
     def _build_networks(
-        self, probe: WindowDataset, resume_ckpt: dict[str, Any] | None, ckpt_path: Path
+        self,
+        probe: WindowDataset,
+        resume_ckpt: dict[str, Any] | None,
+        ckpt_path: Path,
+        imagenet: Path | None = None,
     ) -> None:
         """PoseNet and DepthNet from the checkpoint to resume, ``init_from``, or fresh (IMU statistics of
-        the training split)."""
+        the training split; ``imagenet``: the resolved ImageNet state dict of both encoders)."""
         cfg = self.cfg
         seed_everything(cfg.seed)
-        fresh = resume_ckpt is None and not cfg.init_from  # else the weights come from a file anyway
-        imagenet = resolve_imagenet_weights(cfg.imagenet_weights) if fresh else None
         self.posenet = build_posenet(cfg, imagenet).to(self.device)
         self.depthnet = build_depthnet(cfg, imagenet).to(self.device)
         if resume_ckpt is not None:
@@ -323,9 +351,10 @@ class Trainer:
         """Whether validation windows are held out of training (``val_sequences``, ``val_fraction``)."""
         return bool(self.cfg.val_sequences) or self.cfg.val_fraction > 0
 
-    def _dataset(self, labels: bool, part: str | None = None) -> WindowDataset:
+    def _dataset(self, labels: bool, part: str | None = None, lidar: bool = False) -> WindowDataset:
         """Training windows (``part`` None), or the ``val`` part (no augmentation, LIDAR); ``labels``:
-        with the pseudo depth labels (a stage whose depths are the labels)."""
+        with the pseudo depth labels (a stage whose depths are the labels, or the depth anchor);
+        ``lidar``: training windows with the LIDAR depth too (the depth anchor's pixels)."""
         cfg = self.cfg
         size = (cfg.height, cfg.width) if cfg.height is not None and cfg.width is not None else None
         val = part == "val"
@@ -337,7 +366,7 @@ class Trainer:
             imu_frame=cfg.imu_frame,
             size=size,
             with_labels=labels,
-            with_lidar=val,
+            with_lidar=val or lidar,
             augment=cfg.augment and not val,
             augment_prob=cfg.augment_prob,
             brightness=cfg.brightness,
@@ -370,11 +399,12 @@ class Trainer:
     def _run_stage(self, stage: str, ckpt: dict[str, Any] | None) -> Path | None:
         """Train ``stage`` from its start, or from ``ckpt`` (resume); checkpoint and export at its end."""
         spec = stage_spec(stage)
-        ds = self._dataset(spec.label_depths(self.cfg))
+        ds = self._dataset(spec.needs_labels(self.cfg), lidar=spec.anchor(self.cfg) == "depth")
         if ckpt is None:
             self._stage_init(spec, ds)
         opt = self._make_optimizer(spec)
         start_epoch, skip_batches = (0, 0) if ckpt is None else self._resume_stage(spec, ckpt, opt)
+        self.pose_ref = self._reference_posenet(spec) if spec.anchor(self.cfg) == "pose" else None
         st = self._stage(spec, ds, opt)
         self._check_warmup(st)
         path = None
@@ -386,6 +416,26 @@ class Trainer:
             path = self._save(stage, st.n_epochs, 0, opt)
         self._export(spec)
         return path
+
+    def _reference_posenet(self, spec: StageSpec) -> PoseNet:
+        """The frozen PoseNet the pose anchor compares with: the one this stage started from
+        (``init_from``, else ``RUN/<pose_from>/export/pose.ts``), also when the stage is resumed."""
+        cfg = self.cfg
+        src = cfg.init_from or (
+            str(self.run_dir / spec.pose_from / "export" / "pose.ts") if spec.pose_from else ""
+        )
+        if not src or not Path(src).exists():
+            raise TrainError(
+                f"fine_scale_anchor=pose: no PoseNet to anchor to ({src or 'no init_from'}); "
+                "run the coarse stage into this run folder first, or pass init_from=RUN"
+            )
+        with torch.random.fork_rng(devices=[]):  # building draws initial weights: keep the run's RNG stream
+            ref = build_posenet(cfg).to(self.device)
+        load_strict(ref, read_weights(src, "posenet"), f"{src} (reference PoseNet)")
+        ref.eval()
+        for p in ref.parameters():
+            p.requires_grad_(False)
+        return ref
 
     def _stage_init(self, spec: StageSpec, ds: WindowDataset) -> None:
         """Weights a stage starts from when it is not resumed (:mod:`.stage_start`)."""
@@ -545,7 +595,7 @@ class Trainer:
         bar = self._progress_bar(st, epoch, n_batches, done)
         for batch in st.loader:
             self._pose_warmup(st, epoch * n_batches + done)
-            terms = self._train_step(st.name, batch, st.pose_model, st.depth_model, st.opt)
+            terms = self._train_step(st.name, batch, st.pose_model, st.depth_model, st.opt, self.pose_ref)
             self.step += 1
             done += 1
             n_windows = int(batch["image"].shape[0]) * self.dist.world
@@ -694,6 +744,7 @@ class Trainer:
         pose_model: torch.nn.Module,
         depth_model: torch.nn.Module | None,
         opt: torch.optim.Optimizer,
+        reference: torch.nn.Module | None = None,
     ) -> dict[str, float]:
         cfg = self.cfg
         want_images = (
@@ -708,6 +759,7 @@ class Trainer:
             self.device,
             autocast=self._autocast(),
             return_images=want_images,
+            reference=reference,
         )
         if not torch.isfinite(L["total"]):
             raise TrainError(f"{stage} step {self.step + 1}: loss is {float(L['total'])} (not finite)")
