@@ -41,6 +41,7 @@ FINE_LOSS_CASES = [
     pytest.param({"paper_recipe": True}, True, id="paper_recipe"),
     pytest.param({"fine_depth_source": "pseudo"}, False, id="ours1-fixed-labels"),
     pytest.param({"fine_scale_anchor": "depth"}, False, id="anchor-depth"),
+    pytest.param({"fine_scale_anchor": "depth", "paper_recipe": True}, True, id="paper_recipe-drops-anchor"),
 ]
 
 

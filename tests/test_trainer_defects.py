@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import torch
 from synthetic_shards import make_shards
+from train_fixtures import tiny_config as tiny
 from typer.testing import CliRunner
 
 from selfodom_model.networks import DepthNet, PoseNet
@@ -37,29 +38,6 @@ from selfodom_model.training.config import MIN_SIZE
 from selfodom_model.training.stages import steps_per_epoch
 
 H, W = 64, 64
-
-
-def tiny(root: Path, out: Path, **kw) -> Config:
-    base = dict(
-        shards=str(root),
-        out=str(out),
-        window=3,
-        batch_size=2,
-        epoch_size=4,
-        workers=0,
-        pose_hidden=16,
-        epochs_coarse=1,
-        epochs_fine=1,
-        epochs_depth_pretrain=1,
-        log_every=1,
-        progress=False,
-        export=False,
-        threads=1,
-        val_windows=2,
-        augment=False,
-    )
-    base.update(kw)
-    return Config(**base)
 
 
 def records(run: Path) -> list[dict]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import logging
 import types
 import typing
 from dataclasses import asdict, dataclass, field, fields
@@ -23,6 +24,8 @@ import yaml
 from selfodom_model.atomic import atomic_write_text
 
 from .stage_specs import RUNS, STAGE_SPECS, stage_spec
+
+logger = logging.getLogger(__name__)
 
 STAGES = tuple(RUNS)  # all (= coarse then fine), coarse, fine, depth-pretrain
 TRAIN_STAGES = tuple(STAGE_SPECS)
@@ -38,7 +41,6 @@ PAPER_RECIPE: dict[str, Any] = {
     "coarse_t_init": "paper",
     "fine_depth_init": "paper",
     "fine_max_depth": "paper",
-    "fine_scale_anchor": "none",
 }
 INTERNAL = ("explicit",)  # Config fields that are not options (never in YAML, overrides or config.yaml)
 PIPELINES_DIR = Path(__file__).resolve().parents[2] / "pipelines"  # the repository's (source tree)
@@ -104,8 +106,9 @@ class Config:
     # depths stay the pseudo labels, PoseNet only (paper's Ours1, the ablation without DepthNet)
     fine_scale_anchor: str = "none"  # none | depth | pose: a scale-only term in fine (docs/science.md)
     fine_anchor_weight: float = 0.1  # its weight (the refine loss is blind to a common scale of D and t)
-    paper_recipe: bool = False  # true: the paper's values of the seven keys above (PAPER_RECIPE), except
-    # where a key is set explicitly; fine_depth_source=pseudo alone sets lr_fine to the paper's 1e-5 likewise
+    paper_recipe: bool = False  # true: the paper's values of the six fine/coarse start keys above
+    # (PAPER_RECIPE) except where a key is set explicitly, and no fine_scale_anchor whatever is set (the
+    # paper's loss exactly); fine_depth_source=pseudo alone sets lr_fine to the paper's 1e-5 likewise
     betas: list[float] = field(default_factory=lambda: [0.9, 0.999])  # Adam
     weight_decay: float = 0.0
     grad_clip: float = 0.0  # max gradient norm; 0 = off
@@ -200,6 +203,12 @@ class Config:
                 bad(k, "must be >= 1")
         if self.paper_recipe:  # the paper's settings of what the toolkit changed (docs/reproduce.md)
             self._apply_recipe(PAPER_RECIPE)
+            if self.fine_scale_anchor != "none":  # the recipe is the paper's loss exactly, whatever is set
+                logger.warning(
+                    "paper_recipe=true: fine_scale_anchor=%s is not used (the paper's loss has no anchor)",
+                    self.fine_scale_anchor,
+                )
+                self.fine_scale_anchor = "none"
         if self.fine_depth_source == "pseudo":  # the paper ran Ours1 at Ours3's fine rate
             self._apply_recipe({"lr_fine": PAPER_RECIPE["lr_fine"]})
         if self.coarse_t_init not in ("search", "paper"):

@@ -622,6 +622,11 @@ class Trainer:
             bar.close()
         return self._end_epoch(st, epoch, epoch_sums)
 
+    def _warn(self, stage: str, msg: str) -> None:
+        """A warning to the log and as a ``warning`` line of ``metrics.jsonl``."""
+        logger.warning(msg)
+        self.log.write({"event": "warning", "stage": stage, "step": self.step, "message": msg})
+
     def _check_warmup(self, st: _Stage) -> None:
         """Warn when the PoseNet warm-up covers every step of the stage (its PoseNet would never train)."""
         warmup = st.spec.pose_warmup(self.cfg)
@@ -632,8 +637,7 @@ class Trainer:
                 f"({st.spec.epochs_key}={st.n_epochs}): the PoseNet never trains; lower "
                 f"{st.spec.pose_warmup_key} or raise {st.spec.epochs_key}"
             )
-            logger.warning(msg)
-            self.log.write({"event": "warning", "stage": st.name, "step": self.step, "message": msg})
+            self._warn(st.name, msg)
 
     def _pose_warmup(self, st: _Stage, stage_step: int) -> None:
         """Fine: the PoseNet's lr is 0 for the first ``fine_pose_warmup`` steps of the stage (the DepthNet
@@ -712,8 +716,7 @@ class Trainer:
                     f"{drift:+.1%} from the coarse stage's {self.val_ref:.3f} (more than fine_drift_warn="
                     f"{self.cfg.fine_drift_warn:g}): the {st.name} stage is losing the metric scale"
                 )
-                logger.warning(msg)
-                self.log.write({"event": "warning", "stage": st.name, "step": self.step, "message": msg})
+                self._warn(st.name, msg)
         return val
 
     def _interrupt(self, st: _Stage, epoch: int, done: int) -> None:
