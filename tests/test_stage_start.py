@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 from synthetic_shards import make_shards
+from train_fixtures import tiny_config as tiny
 
 from selfodom_model.networks import DepthNet
 from selfodom_model.training import Config, WindowDataset, train
@@ -24,28 +25,6 @@ def shards(tmp_path_factory) -> tuple[Path, dict]:
     root = tmp_path_factory.mktemp("start") / "shards"
     truth = make_shards(root, {"a": "train", "b": "train"}, n_frames=8, height=H, width=W)
     return root, truth
-
-
-def tiny(root: Path, out: Path, **kw) -> Config:
-    base = dict(
-        shards=str(root),
-        out=str(out),
-        window=3,
-        batch_size=2,
-        epoch_size=4,
-        workers=0,
-        pose_hidden=16,
-        epochs_coarse=1,
-        epochs_fine=1,
-        log_every=1,
-        progress=False,
-        export=False,
-        threads=1,
-        val_windows=2,
-        augment=False,
-    )
-    base.update(kw)
-    return Config(**base)
 
 
 def steps(run: Path, stage: str) -> list[dict]:
