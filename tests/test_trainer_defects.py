@@ -143,9 +143,13 @@ def test_an_explicit_key_wins_over_the_paper_recipe(tmp_path):
         3e-5,
         "paper",
     )
-    # a bundled pipeline's keys are the defaults, so the recipe still switches them all
-    paper = load_config(pipeline_path("kitti_vio"), {"paper_recipe": "true"})
-    assert (paper.lr_fine, paper.fine_pose_warmup, paper.fine_max_depth) == (1e-5, 0, "paper")
+    # the bundled pipelines' keys are the defaults, so the recipe still switches them all (the demo sets
+    # its short warm-up on purpose)
+    for yaml_file in sorted(pipeline_path("kitti_vio").parent.glob("*.yaml")):
+        paper = load_config(yaml_file, {"paper_recipe": "true"})
+        assert paper.lr_fine == 1e-5 and paper.fine_max_depth == "paper", yaml_file.name
+        assert paper.coarse_t_init == "paper" and paper.fine_depth_init == "paper", yaml_file.name
+        assert paper.fine_pose_warmup == (8 if yaml_file.stem == "demo" else 0), yaml_file.name
     # in Python, a value that differs from the default is explicit too
     assert Config(paper_recipe=True, lr_fine=2e-5).validate().lr_fine == 2e-5
     # validate is idempotent (train() validates a copy again)
