@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 from synthetic_shards import make_shards
+from train_fixtures import tiny_config as tiny
 
 from selfodom_model.networks import DepthNet
 from selfodom_model.training import Config, WindowDataset, train
@@ -24,28 +25,6 @@ def shards(tmp_path_factory) -> tuple[Path, dict]:
     root = tmp_path_factory.mktemp("start") / "shards"
     truth = make_shards(root, {"a": "train", "b": "train"}, n_frames=8, height=H, width=W)
     return root, truth
-
-
-def tiny(root: Path, out: Path, **kw) -> Config:
-    base = dict(
-        shards=str(root),
-        out=str(out),
-        window=3,
-        batch_size=2,
-        epoch_size=4,
-        workers=0,
-        pose_hidden=16,
-        epochs_coarse=1,
-        epochs_fine=1,
-        log_every=1,
-        progress=False,
-        export=False,
-        threads=1,
-        val_windows=2,
-        augment=False,
-    )
-    base.update(kw)
-    return Config(**base)
 
 
 def steps(run: Path, stage: str) -> list[dict]:
@@ -123,7 +102,7 @@ def test_fine_with_pseudo_depths_trains_the_posenet_alone(shards, tmp_path):
     out = train(tiny(root, run, stage="all", fine_depth_source="pseudo", export=True))
     fine = steps(run, "fine")
     assert fine and all("bwd" in r and "lr_depth" not in r for r in fine)  # refine loss, one lr group
-    assert fine[0]["lr"] == 1e-6 and fine[0]["valid_bwd"] > 0.5  # no warm-up; metric labels both ways
+    assert fine[0]["lr"] == 1e-5 and fine[0]["valid_bwd"] > 0.5  # paper rate, no warm-up; metric both ways
     recs = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert not [r for r in recs if r["event"] == "init" and r["stage"] == "fine"]  # no DepthNet start
     coarse_d, fine_d = (read_weights(run / s / "export" / "depth.ts", "depthnet") for s in ("coarse", "fine"))
