@@ -272,13 +272,16 @@ def plot_speed_and_trajectories(out: Path, fixed: dict) -> list[Path]:
 
     from selfodom_data.geometry import inverse_general, relative_poses
     from selfodom_data.shards import open_stores
-    from selfodom_model.evaluate.motion import chain, constant_speed_poses, gyro_poses
+    from selfodom_model.evaluate.motion import chain, constant_speed_poses, gyro_poses, motion_metrics
 
-    sources = {
-        "VIO (Ours3)": out / "runs" / "vio" / "fine" / "export" / "pose.ts",
-        "VO": out / "runs" / "vo" / "fine" / "export" / "pose.ts",
-        "VIO exact labels": out / "runs" / "vio_exact" / "fine" / "export" / "pose.ts",
-    }
+    sources = {}
+    for label, run in (("VIO", "vio"), ("VO", "vo"), ("VIO exact labels", "vio_exact")):
+        # the finished row (coarse -> fine) where it exists, else its coarse stage, labelled as such
+        fine, coarse = (out / "runs" / run / s / "export" / "pose.ts" for s in ("fine", "coarse"))
+        if fine.exists():
+            sources[f"{label} (Ours3)" if run == "vio" else label] = fine
+        elif coarse.exists():
+            sources[f"{label} coarse"] = coarse
     preds = _predictions(out, {k: str(v) for k, v in sources.items()})
     if not preds or "training_speed_m_per_frame" not in fixed:
         return []
@@ -297,12 +300,13 @@ def plot_speed_and_trajectories(out: Path, fixed: dict) -> list[Path]:
     for ax, (label, seqs) in zip(
         axes, list(preds.items()) + [("constant speed", base["constant speed"])], strict=False
     ):
-        g = np.concatenate([np.linalg.norm(relative_poses(gt)[:, :3, 3], axis=1) for gt, _ in seqs.values()])
-        p = np.concatenate([np.linalg.norm(relative_poses(e)[:, :3, 3], axis=1) for _, e in seqs.values()])
+        G = np.concatenate([relative_poses(gt) for gt, _ in seqs.values()])
+        P = np.concatenate([relative_poses(e) for _, e in seqs.values()])
+        g, p = (np.linalg.norm(T[:, :3, 3], axis=1) for T in (G, P))
         ax.scatter(g, p, s=3, alpha=0.4)
         lim = max(float(g.max()), float(p.max())) * 1.05
         ax.plot([0, lim], [0, lim], "g--", lw=0.8)
-        c = np.corrcoef(g, p)[0, 1] if p.std() > 0 else 0.0
+        c = motion_metrics(P, G).corr  # the tables' correlation: 0 for a constant, not a rounding error
         ax.set(title=f"{label} (corr {c:.2f})", xlabel="true m/frame")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("predicted m/frame")

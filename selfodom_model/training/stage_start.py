@@ -1,6 +1,6 @@
 """Where a stage starts: the metric speed of the coarse PoseNet and the metric scale of the fine DepthNet.
 
-Why (measured in ``benchmarks/science_check.py``, see ``docs/training.md``): with the paper's starts the
+Why (measured in the 0.2 science check, see ``docs/training.md``): with the paper's starts the
 coarse PoseNet (head x0.01, bias 0) sits near zero translation for hundreds of steps before it escapes at a
 chance moment, and a fresh DepthNet (median depth 0.2 m at min/max 0.1/100 m) against a PoseNet that moves
 ~1 m per frame leaves the backward term with no valid pixel, so the fine stage shrinks the translation to
