@@ -32,7 +32,7 @@ except ImportError:
 @pytest.fixture(scope="module")
 def clean_root(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("verify") / "sh"
-    make_shards(root, {"a": "train", "b": "test"}, n_frames=N, height=8, width=12)
+    make_shards(root, {"a": "train", "b": "test"}, n_frames=N, height=40, width=48)  # trainable: >= 33 px
     return root
 
 
@@ -123,7 +123,7 @@ def test_the_trainer_stops_with_one_line_naming_store_and_frame(clean_root, tmp_
         flip(f, off + nb // 2)  # every image chunk of store a
     run = tmp_path / "run"
     args = [str(root), "--stage", "depth-pretrain", "--out", str(run), "--window", "3", "--no-lstm"]
-    args += ["height=8", "width=12", "epoch_size=4", "batch_size=2", "progress=false", "threads=1"]
+    args += ["height=40", "width=48", "epoch_size=4", "batch_size=2", "progress=false", "threads=1"]
     args += ["pose_hidden=8", "export=false", "imagenet_weights=none"]
     from selfodom_model.train_cli import app as train_app
 

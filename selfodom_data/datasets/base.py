@@ -119,6 +119,10 @@ class Dataset(Protocol):
         reference)."""
         ...
 
+    def rebuild_selection(self, sequence: str, attrs: Mapping[str, Any]) -> str:
+        """The ``selfodom-data build`` options that select this one store again (``verify``'s repair)."""
+        ...
+
 
 class PackageDataset:
     """A :class:`Dataset` whose parts live in its sub-package: ``<package>.build`` (``plan_jobs``,
@@ -148,6 +152,10 @@ class PackageDataset:
 
     def split_ranges(self, manifest: Manifest) -> list[RawUse]:
         return list(self._module("facts").split_ranges(manifest))
+
+    def rebuild_selection(self, sequence: str, attrs: Mapping[str, Any]) -> str:
+        own = getattr(self._module("facts"), "rebuild_selection", None)  # optional in a facts module
+        return own(sequence, attrs) if own is not None else f"-s {sequence}"
 
     def __repr__(self) -> str:
         return f"<dataset {self.name} ({self.package})>"

@@ -21,7 +21,6 @@ relabel it (``label ... --overwrite``) or rebuild ``index.json``. Nothing is wri
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -49,7 +48,6 @@ from .schema import (
     ShardError,
 )
 
-_ODOMETRY_ID = re.compile(r"^\d{2}$")
 #: arrays whose first axis counts frames, frame intervals or windows (the "frames" column)
 FRAME_AXIS = {
     n for n, (_, t) in {**ARRAYS, **STATS_ARRAYS, **LABEL_ARRAYS}.items() if t and t[0] in ("N", "I", "W")
@@ -95,10 +93,10 @@ def reindex_command(root: Path) -> str:
 
 def rebuild_command(root: Path, attrs: dict[str, Any], dataset: str, sequence: str) -> str:
     """The build command that rewrites one store (the raw root is the user's: ``RAW``)."""
-    if dataset == "kitti" and not _ODOMETRY_ID.match(sequence):
-        sel = f"--drive {sequence} --split {attrs.get('split', 'unassigned')}"
-    else:
-        sel = f"-s {sequence}"
+    from selfodom_data.datasets import find_dataset  # the registry (lazy: light, but not needed to read)
+
+    ds = find_dataset(dataset)
+    sel = ds.rebuild_selection(sequence, attrs) if ds is not None else f"-s {sequence}"
     return f"selfodom-data build {dataset} RAW --out {root} {sel} --overwrite"
 
 

@@ -108,3 +108,13 @@ def raw_facts(attrs: Mapping[str, Any]) -> RawFacts | None:
         return RawFacts(m.group(1) if m else str(drive))
     m = _DRIVE.match(str(attrs.get("source", "")))
     return RawFacts(m.group(1)) if m else None
+
+
+_ODOMETRY_ID = re.compile(r"^\d{2}$")
+
+
+def rebuild_selection(sequence: str, attrs: Mapping[str, Any]) -> str:
+    """``-s 09`` for an odometry sequence; ``--drive D --split S`` for a store built from a drive by name."""
+    if _ODOMETRY_ID.match(sequence):
+        return f"-s {sequence}"
+    return f"--drive {sequence} --split {attrs.get('split', 'unassigned')}"
