@@ -189,10 +189,19 @@ def _run_block(b: Block, cwd: Path, env: dict[str, str], k: int) -> str:
         argv = [sys.executable, str(script)]
     t0 = time.perf_counter()
     try:
-        p = subprocess.run(argv, cwd=cwd, env=env, capture_output=True, text=True, timeout=BLOCK_TIMEOUT_S)
+        # one stream, in the order the reader sees it on a terminal (stderr lines between stdout lines)
+        p = subprocess.run(
+            argv,
+            cwd=cwd,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            timeout=BLOCK_TIMEOUT_S,
+        )
     except subprocess.TimeoutExpired as e:
-        pytest.fail(f"{b.where}: still running after {BLOCK_TIMEOUT_S} s\n{e.stdout}\n{e.stderr}")
-    out = p.stdout + p.stderr
+        pytest.fail(f"{b.where}: still running after {BLOCK_TIMEOUT_S} s\n{e.stdout}")
+    out = p.stdout
     print(f"docs test: {b.where} ran in {time.perf_counter() - t0:.1f} s (load {os.getloadavg()[0]:.1f})")
     if p.returncode != 0:
         pytest.fail(

@@ -69,7 +69,7 @@ def test_trainer_with_auto_loads_the_weights_into_both_encoders(tmp_path, monkey
     url, sd = _cached_fake(tmp_path)
     monkeypatch.setattr(im, "IMAGENET_URL", url)
     shards = tmp_path / "shards"
-    make_shards(shards, {"a": "train"}, n_frames=4, height=16, width=32)
+    make_shards(shards, {"a": "train"}, n_frames=4, height=40, width=48)  # >= the 33-px minimum
     cfg = Config(
         shards=str(shards),
         out=str(tmp_path / "run"),
