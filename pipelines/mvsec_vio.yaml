@@ -22,12 +22,14 @@ lr_coarse: 1.0e-4
 # The stage starts and fine learning rates are the toolkit's defaults (docs/reproduce.md, deviations);
 # left unset here so that paper_recipe=true switches them all (a key set here or on the command line
 # wins over the recipe):
-#   lr_fine: 1.0e-6         PoseNet in fine (paper 1e-5: drifts off coarse's metric scale, measured)
+#   lr_fine: 1.0e-5         PoseNet in fine (the paper's)
 #   lr_fine_depth: 1.0e-4   DepthNet in fine (paper: = lr_fine)
-#   fine_pose_warmup: 64    fine steps with the PoseNet frozen first (paper: 0)
+#   fine_pose_warmup: 0     fine steps with the PoseNet frozen first (the paper's)
 #   coarse_t_init: search   coarse t_z bias = the speed the labels imply (paper: 0)
 #   fine_depth_init: labels the fresh fine DepthNet starts at the data's median depth (paper: as built)
 #   fine_max_depth: auto    2 f t: points beyond move < 0.5 px (paper: max_depth)
+#   fine_scale_anchor: depth  the DepthNet's log scale held to the labels' (chosen on dev, docs/science.md;
+#                           paper: none, and paper_recipe=true turns it off)
 # paper_recipe: true      # the paper's values of these keys, in one switch
 betas: [0.9, 0.999]
 lambda_pho: 1.0

@@ -76,7 +76,7 @@ def test_fine_keeps_backward_pixels_and_warms_the_depthnet_up(shards, tmp_path):
     assert first_t["valid_bwd"] > 0.5  # the fresh DepthNet starts at the labels' metric depth
     assert first_p["valid_bwd"] < 0.05  # the paper's fresh DepthNet (0.2 m) against ~1 m per frame
     assert first_t["lr"] == 0.0 and first_t["lr_depth"] == 1e-4  # PoseNet frozen during the warm-up
-    assert steps(tmp_path / "toolkit", "fine")[-1]["lr"] == 1e-6
+    assert steps(tmp_path / "toolkit", "fine")[-1]["lr"] == 1e-5
     assert first_p["lr"] == first_p["lr_depth"] == 1e-5
     inits = [json.loads(x) for x in (tmp_path / "toolkit" / "metrics.jsonl").read_text().splitlines()]
     inits = {r["what"]: r for r in inits if r["event"] == "init"}

@@ -99,7 +99,7 @@ def test_config_files_overrides_and_errors(tmp_path):
             1e-4,
         )
         assert (c.epochs_coarse, c.epochs_fine, c.imagenet_weights, c.val_fraction) == (50, 150, "auto", 0.05)
-        assert (c.lr_fine, c.lr_fine_depth, c.fine_pose_warmup, c.coarse_t_init) == (1e-6, 1e-4, 64, "search")
+        assert (c.lr_fine, c.lr_fine_depth, c.fine_pose_warmup, c.coarse_t_init) == (1e-5, 1e-4, 0, "search")
         paper = load_config(pipeline_path("kitti_vio"), {"paper_recipe": "true"})
         assert (paper.lr_fine, paper.stage_lrs("fine"), paper.fine_depth_init) == (
             1e-5,

@@ -206,7 +206,7 @@ def test_ours1_trains_its_posenet_at_the_papers_fine_rate():
     vio = load_config(pipeline_path("kitti_vio"), {"fine_depth_source": "pseudo"})
     assert vio.stage_lrs("fine") == [1e-5] and vio.lr_fine == 1e-5
     assert load_config(None, {"fine_depth_source": "pseudo", "lr_fine": "1e-6"}).stage_lrs("fine") == [1e-6]
-    assert Config().validate().stage_lrs("fine") == [1e-6, 1e-4]  # Ours3, the default: unchanged
+    assert Config().validate().stage_lrs("fine") == [1e-5, 1e-4]  # Ours3, the default: unchanged
 
 
 # ---------------------------------------------------------------------------- too small to train

@@ -99,15 +99,16 @@ class Config:
     batch_size: int = 4  # windows per optimiser step and rank
     lr_depth_pretrain: float = 1e-4
     lr_coarse: float = 1e-4
-    lr_fine: float = 1e-6  # PoseNet in fine (paper: 1e-5; 1e-6 keeps coarse's metric scale, measured)
+    lr_fine: float = 1e-5  # PoseNet in fine (the paper's; with the depth anchor, chosen on dev: science.md)
     lr_fine_depth: float | None = 1e-4  # DepthNet in fine (paper: = lr_fine); None = lr_fine
-    fine_pose_warmup: int = 64  # first fine steps with the PoseNet frozen, DepthNet only (paper: 0)
+    fine_pose_warmup: int = 0  # first fine steps with the PoseNet frozen, DepthNet only (paper: 0)
     coarse_t_init: str = "search"  # search: head t_z bias = the speed the labels imply | paper: 0
     fine_depth_init: str = "labels"  # labels: fresh DepthNet at the data's median depth | paper: as built
     fine_max_depth: str = "auto"  # auto: 2 f t (points beyond move < 0.5 px) | paper: max_depth | metres
     fine_depth_source: str = "network"  # network: DepthNet from scratch (paper's Ours) | pseudo: the
     # depths stay the pseudo labels, PoseNet only (paper's Ours1, the ablation without DepthNet)
-    fine_scale_anchor: str = "none"  # none | depth | pose: a scale-only term in fine (docs/science.md)
+    fine_scale_anchor: str = "depth"  # none | depth | pose: a scale-only term in fine (chosen on dev:
+    # docs/science.md, "The fine stage and its scale anchor"; paper_recipe=true turns it off)
     fine_anchor_weight: float = 0.1  # its weight (the refine loss is blind to a common scale of D and t)
     paper_recipe: bool = False  # true: the paper's values of the six fine/coarse start keys above
     # (PAPER_RECIPE) except where a key is set explicitly, and no fine_scale_anchor whatever is set (the
@@ -207,10 +208,11 @@ class Config:
         if self.paper_recipe:  # the paper's settings of what the toolkit changed (docs/reproduce.md)
             self._apply_recipe(PAPER_RECIPE)
             if self.fine_scale_anchor != "none":  # the recipe is the paper's loss exactly, whatever is set
-                logger.warning(
-                    "paper_recipe=true: fine_scale_anchor=%s is not used (the paper's loss has no anchor)",
-                    self.fine_scale_anchor,
-                )
+                if "fine_scale_anchor" in self.explicit:  # said only when the user asked for an anchor
+                    logger.warning(
+                        "paper_recipe=true: fine_scale_anchor=%s is not used (the paper's loss has none)",
+                        self.fine_scale_anchor,
+                    )
                 self.fine_scale_anchor = "none"
         if self.fine_depth_source == "pseudo":  # the paper ran Ours1 at Ours3's fine rate
             self._apply_recipe({"lr_fine": PAPER_RECIPE["lr_fine"]})
