@@ -37,7 +37,8 @@ SCALES = np.exp(np.random.default_rng(18).uniform(np.log(0.25), np.log(4.0), siz
 # Ours1 (fine_depth_source=pseudo) keeps the fixed metric labels as its depths, so its loss does hold the
 # scale: the case shows that the False branch tells a scale-holding loss apart.
 FINE_LOSS_CASES = [
-    pytest.param({}, True, id="paper"),
+    pytest.param({"fine_scale_anchor": "none"}, True, id="paper"),
+    pytest.param({}, False, id="default-anchored"),  # the default fine stage holds the scale (science.md)
     pytest.param({"paper_recipe": True}, True, id="paper_recipe"),
     pytest.param({"fine_depth_source": "pseudo"}, False, id="ours1-fixed-labels"),
     pytest.param({"fine_scale_anchor": "depth"}, False, id="anchor-depth"),

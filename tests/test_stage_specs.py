@@ -27,14 +27,15 @@ def test_the_table_under_the_default_config_and_ours1():
         "refine",
         False,
         ("posenet", "depthnet"),
-        [1e-6, 1e-4],
+        [1e-5, 1e-4],
     )
-    assert (fine.pose_from, fine.pose_warmup(cfg), coarse.pose_warmup(cfg)) == ("coarse", 64, 0)
+    assert (fine.pose_from, fine.pose_warmup(cfg), coarse.pose_warmup(cfg)) == ("coarse", 0, 0)
+    assert (fine.anchor(cfg), fine.needs_labels(cfg), coarse.anchor(cfg)) == ("depth", True, "none")
     assert (pre.label_depths(cfg), pre.lrs(cfg), pre.epochs(cfg)) == (False, [1e-4, 1e-4], 100)
     assert coarse.scale_reference and fine.drift_check and not pre.drift_check
     ours1 = Config(fine_depth_source="pseudo")
     assert (fine.label_depths(ours1), fine.trains(ours1), fine.pose_warmup(ours1)) == (True, ("posenet",), 0)
-    assert Config(lr_fine_depth=None).stage_lrs("fine") == [1e-6, 1e-6]  # None: the PoseNet's lr
+    assert Config(lr_fine_depth=None).stage_lrs("fine") == [1e-5, 1e-5]  # None: the PoseNet's lr
     assert all(s.exports == ("depth", "pose") for s in STAGE_SPECS.values())
     with pytest.raises(ValueError, match="unknown stage 'bogus'"):
         stage_spec("bogus")

@@ -92,7 +92,7 @@ def test_paper_recipe_sets_the_papers_values():
     c = Config(paper_recipe=True).validate()
     assert (c.lr_fine, c.lr_fine_depth, c.fine_pose_warmup) == (1e-5, None, 0)
     assert (c.coarse_t_init, c.fine_depth_init, c.fine_max_depth) == ("paper", "paper", "paper")
-    assert Config().stage_lrs("fine") == [1e-6, 1e-4] and c.stage_lrs("fine") == [1e-5, 1e-5]
+    assert Config().stage_lrs("fine") == [1e-5, 1e-4] and c.stage_lrs("fine") == [1e-5, 1e-5]
 
 
 def test_fine_with_pseudo_depths_trains_the_posenet_alone(shards, tmp_path):

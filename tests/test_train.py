@@ -140,7 +140,7 @@ def test_resume_after_epoch_with_more_epochs(straight, shards, tmp_path):
 def test_each_stage_loss_falls_on_a_fixed_batch(shards):
     cfg = tiny(shards, Path("unused"), lr_fine=1e-4)
     torch.manual_seed(0)
-    ds = WindowDataset(shards, n=3, with_labels=True)
+    ds = WindowDataset(shards, n=3, with_labels=True, with_lidar=True)  # the fine stage's depth anchor
     batch = {k: torch.stack([ds[i][k] for i in (0, 3)]) for k in ds[0]}
     for stage in ("coarse", "fine", "depth-pretrain"):
         pose, depth = build_posenet(cfg), build_depthnet(cfg)
