@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -71,6 +72,24 @@ def print_allowed_leakage(caught: Sequence[warnings.WarningMessage]) -> None:
         if issubclass(w.category, LeakageWarning):
             msg = str(w.message).removesuffix(" (allowed)")
             typer.secho(f"warning: {msg} (allowed by --allow-leakage)", fg=typer.colors.YELLOW, err=True)
+
+
+@contextmanager
+def build_reported(
+    errors: tuple[type[Exception], ...], hint: Callable[[], str] | None = None
+) -> Iterator[None]:
+    """Around a ``build <dataset>`` call: the allowed leaks it warned about are printed (also when it fails),
+    and ``errors`` end the command with one line (``hint()`` appended)."""
+    from selfodom_data.shards import LeakageWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", LeakageWarning)
+        try:
+            yield
+        except errors as e:
+            print_allowed_leakage(caught)
+            fail(str(e) + (hint() if hint is not None else ""))
+    print_allowed_leakage(caught)
 
 
 @app.command("label")

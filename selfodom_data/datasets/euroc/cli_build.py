@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import warnings
 from enum import StrEnum
 from pathlib import Path
 
 import typer
 
-from selfodom_data.cli import build_app, fail
+from selfodom_data.cli import build_app
 from selfodom_data.commands import MANIFEST_OPTION, label_kwargs, manifest_or_fail
 from selfodom_data.commands.label import (
     ALLOW_LEAKAGE_OPTION,
@@ -18,7 +17,7 @@ from selfodom_data.commands.label import (
     Device,
     EpsMode,
     Output,
-    print_allowed_leakage,
+    build_reported,
 )
 
 
@@ -61,35 +60,25 @@ def build_euroc_cmd(
     from selfodom_data.build import BuildError
     from selfodom_data.datasets.euroc.build import build_euroc
     from selfodom_data.datasets.euroc.reader import EurocError
-    from selfodom_data.shards import LeakageWarning, ShardError
+    from selfodom_data.shards import ShardError
 
     mf = manifest_or_fail(manifest)
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", LeakageWarning)
-            build_euroc(
-                root,
-                out,
-                sequences=sequence or None,
-                width=width,
-                height=height,
-                depth=depth.value,
-                split=split,
-                depth_model=depth_model,
-                overwrite=overwrite,
-                workers=workers,
-                progress=progress,
-                label_kwargs=label_kwargs(
-                    label_batch_size,
-                    label_eps_mode,
-                    label_min_points,
-                    label_device,
-                    label_output.value if label_output else None,
-                ),
-                manifest=mf,
-                allow_leakage=allow_leakage,
-            )
-    except (EurocError, BuildError, ShardError, FileExistsError, ValueError) as e:
-        print_allowed_leakage(caught)
-        fail(str(e))
-    print_allowed_leakage(caught)
+    with build_reported((EurocError, BuildError, ShardError, FileExistsError, ValueError)):
+        build_euroc(
+            root,
+            out,
+            sequences=sequence or None,
+            width=width,
+            height=height,
+            depth=depth.value,
+            split=split,
+            depth_model=depth_model,
+            overwrite=overwrite,
+            workers=workers,
+            progress=progress,
+            label_kwargs=label_kwargs(
+                label_batch_size, label_eps_mode, label_min_points, label_device, label_output
+            ),
+            manifest=mf,
+            allow_leakage=allow_leakage,
+        )

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import typer
@@ -17,7 +16,7 @@ from selfodom_data.commands.label import (
     Device,
     EpsMode,
     Output,
-    print_allowed_leakage,
+    build_reported,
 )
 
 
@@ -69,43 +68,34 @@ def build_kitti_cmd(
     from selfodom_data.build import BuildError
     from selfodom_data.datasets.kitti.build import build_kitti
     from selfodom_data.datasets.kitti.calibration import KittiInputError
-    from selfodom_data.shards import LeakageWarning, ShardError
+    from selfodom_data.shards import ShardError
 
     if split is not None and not drive:
         fail("--split applies to --drive stores; the manifest sets the split of odometry sequences")
     mf = manifest_or_fail(manifest)
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", LeakageWarning)
-            build_kitti(
-                raw_root,
-                out,
-                sequences=sequence or None,
-                drives=drive or None,
-                split=split,
-                width=width,
-                height=height,
-                window=window,
-                imu_samples=imu_samples,
-                odometry_poses=odometry_poses,
-                workers=workers,
-                overwrite=overwrite,
-                depth_model=depth_model,
-                progress=progress,
-                label_kwargs=label_kwargs(
-                    label_batch_size,
-                    label_eps_mode,
-                    label_min_points,
-                    label_device,
-                    label_output.value if label_output else None,
-                ),
-                manifest=mf,
-                allow_leakage=allow_leakage,
-            )
-    except (KittiInputError, BuildError, ShardError, FileExistsError) as e:
-        print_allowed_leakage(caught)
-        fail(str(e) + (_drive_hint(raw_root) if not sequence and not drive else ""))
-    print_allowed_leakage(caught)
+    hint = None if sequence or drive else (lambda: _drive_hint(raw_root))
+    with build_reported((KittiInputError, BuildError, ShardError, FileExistsError), hint):
+        build_kitti(
+            raw_root,
+            out,
+            sequences=sequence or None,
+            drives=drive or None,
+            split=split,
+            width=width,
+            height=height,
+            window=window,
+            imu_samples=imu_samples,
+            odometry_poses=odometry_poses,
+            workers=workers,
+            overwrite=overwrite,
+            depth_model=depth_model,
+            progress=progress,
+            label_kwargs=label_kwargs(
+                label_batch_size, label_eps_mode, label_min_points, label_device, label_output
+            ),
+            manifest=mf,
+            allow_leakage=allow_leakage,
+        )
 
 
 def _drive_hint(raw_root: Path) -> str:

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import typer
 
-from selfodom_data.cli import build_app, fail
+from selfodom_data.cli import build_app
 from selfodom_data.commands import MANIFEST_OPTION, label_kwargs, manifest_or_fail
 from selfodom_data.commands.label import (
     ALLOW_LEAKAGE_OPTION,
@@ -17,7 +16,7 @@ from selfodom_data.commands.label import (
     Device,
     EpsMode,
     Output,
-    print_allowed_leakage,
+    build_reported,
 )
 
 
@@ -51,35 +50,25 @@ def build_rosbag_cmd(
     from selfodom_data.build import BuildError
     from selfodom_data.datasets.rosbag.build import build_rosbag
     from selfodom_data.datasets.rosbag.rig import RosbagError
-    from selfodom_data.shards import LeakageWarning, ShardError
+    from selfodom_data.shards import ShardError
 
     mf = manifest_or_fail(manifest)
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", LeakageWarning)
-            build_rosbag(
-                bags,
-                out,
-                rig=config,
-                sequences=sequence or None,
-                split=split,
-                width=width,
-                height=height,
-                depth_model=depth_model,
-                overwrite=overwrite,
-                workers=workers,
-                progress=progress,
-                label_kwargs=label_kwargs(
-                    label_batch_size,
-                    label_eps_mode,
-                    label_min_points,
-                    label_device,
-                    label_output.value if label_output else None,
-                ),
-                manifest=mf,
-                allow_leakage=allow_leakage,
-            )
-    except (RosbagError, BuildError, ShardError, FileExistsError, ValueError) as e:
-        print_allowed_leakage(caught)
-        fail(str(e))
-    print_allowed_leakage(caught)
+    with build_reported((RosbagError, BuildError, ShardError, FileExistsError, ValueError)):
+        build_rosbag(
+            bags,
+            out,
+            rig=config,
+            sequences=sequence or None,
+            split=split,
+            width=width,
+            height=height,
+            depth_model=depth_model,
+            overwrite=overwrite,
+            workers=workers,
+            progress=progress,
+            label_kwargs=label_kwargs(
+                label_batch_size, label_eps_mode, label_min_points, label_device, label_output
+            ),
+            manifest=mf,
+            allow_leakage=allow_leakage,
+        )
