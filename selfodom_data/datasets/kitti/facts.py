@@ -23,6 +23,7 @@ SUMMARY_COLUMNS = [
     ("lidar_points_median", "lidar px/frame"),
 ]
 _DRIVE = re.compile(r"^(\d{4}_\d{2}_\d{2}_drive_\d{4})(_sync)?$")
+_ODOMETRY_ID = re.compile(r"^\d{2}$")  # an odometry sequence as stores name it: "09"
 
 
 @dataclass(frozen=True)
@@ -108,9 +109,6 @@ def raw_facts(attrs: Mapping[str, Any]) -> RawFacts | None:
         return RawFacts(m.group(1) if m else str(drive))
     m = _DRIVE.match(str(attrs.get("source", "")))
     return RawFacts(m.group(1)) if m else None
-
-
-_ODOMETRY_ID = re.compile(r"^\d{2}$")
 
 
 def rebuild_selection(sequence: str, attrs: Mapping[str, Any]) -> str:
