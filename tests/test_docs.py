@@ -83,8 +83,7 @@ def test_readme_starts_with_the_install_and_the_test_command():
     test_cmd = second.text.strip().split("&&")[-1].strip()
     assert test_cmd == "python3 -m pytest -q"
     ci = [ln.strip() for ln in (REPO / ".ci" / "run").read_text().splitlines()]
-    lanes = [f'{test_cmd} -m "not slow"', f"{test_cmd} -m slow"]  # the same tests: the fast lane first
-    assert test_cmd in ci or all(lane in ci for lane in lanes), ".ci/run must run the README's test command"
+    assert test_cmd in ci, ".ci/run must run the README's test command, exactly (one line of its own)"
 
 
 def test_blocks_left_to_the_quickstart_are_what_it_runs():
