@@ -135,8 +135,15 @@ def test_an_omp_num_threads_of_the_user_is_kept(monkeypatch):
 
 
 # ------------------------------------------------------------------------------ synth messages
-def test_synth_says_wrote_then_skipped_and_names_overwrite(tmp_path):
+def test_synth_says_wrote_then_skipped_and_names_overwrite(tmp_path, monkeypatch):
+    import functools
+
+    import tqdm
+
     from selfodom_data.cli import app
+
+    # tqdm redraws at most every 0.1 s: on a fast machine the 2-frame bar jumped from 0/2 to 2/2
+    monkeypatch.setattr(tqdm, "tqdm", functools.partial(tqdm.tqdm, mininterval=0))
 
     args = [
         "synth",
