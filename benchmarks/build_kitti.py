@@ -10,8 +10,13 @@ Rows (all single process unless stated):
 - ``--workers 2`` on two synthetic sequences against ``--workers 1`` (wall clock of the whole build).
 - the write path of one frame (codec alone, zarr's writer, the streaming writer; formats 1, 2 and 3), from
   ``shard_codecs.py``: where the ``write`` stage's time goes.
+- the command as a user runs it (``selfodom-data build kitti RAW --out S --drive D --no-progress``, a
+  fresh process each time: interpreter start, imports, planning, the frames, index and summary) against the
+  same floor, beside what interpreter start and the command's imports cost alone, and ``--workers 1``
+  against ``--workers 2`` on two drives through the command (``--sections cli`` runs only this).
 Goals: build within 1.5x of the floor (wall, one worker) on the 160 real frames and the synthetic full-size
-drive (issue 14); workers=2 close to 2x on two sequences where there are cores to spare.
+drive (issue 14), through the command too (issue 20); workers=2 close to 2x on two sequences where there are
+cores to spare, never slower than one worker.
 """
 
 from __future__ import annotations
@@ -20,9 +25,12 @@ import argparse
 import contextlib
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -102,6 +110,69 @@ def format2_codecs():
         schema.compressors = orig
 
 
+def _seconds(cmd: list[str], repeats: int, before: Any = None) -> float:
+    """Best-of-``repeats`` wall seconds of a fresh process running ``cmd`` (``before()`` runs first)."""
+    best = float("inf")
+    for _ in range(repeats):
+        if before is not None:
+            before()
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def cli_rows(
+    raw: Path, drives: list[str], work: Path, repeats: int = 3, long: tuple[Path, str] | None = None
+) -> tuple[list[dict], list[dict]]:
+    """The command as users run it (a fresh process each time) against the decode floor of the same run;
+    ``long``: (raw root, drive) of a longer drive for a second row (the fixed start-up cost amortised)."""
+    exe = shutil.which("selfodom-data")
+    if exe is None:
+        raise SystemExit("selfodom-data is not on PATH: pip install -e . first")
+    py = sys.executable
+    out = work / "cli"
+    fresh = lambda: shutil.rmtree(out, ignore_errors=True)  # noqa: E731
+    start = _seconds([py, "-c", "pass"], repeats)
+    mods = "selfodom_data.cli, selfodom_data.datasets.kitti.build, pykitti, cv2, zarr"
+    imports = _seconds([py, "-c", f"import {mods}"], repeats)
+    rows = []
+    for root, drive, what in [(raw, drives[0], "synthetic"), *([(*long, "real frames")] if long else [])]:
+        floor, n = floor_seconds(root, drive, repeats)
+        cmd = [exe, "build", "kitti", str(root), "--out", str(out), "--no-progress", "--drive", drive]
+        one = _seconds(cmd, repeats, fresh)
+        rows.append(
+            {
+                "case": f"selfodom-data build kitti, {what}, {n} frames",
+                "floor s": floor,
+                "command s": one,
+                "command/floor": one / floor,
+                "interpreter start s": start,
+                "imports s": imports - start,
+                "rest s (frames, plan, index, summary)": one - imports,
+                "rest/floor": (one - imports) / floor,
+            }
+        )
+    base = [exe, "build", "kitti", str(raw), "--out", str(out), "--no-progress"]
+    two = list(base)
+    for d in drives:
+        two += ["--drive", d]
+    w1 = _seconds(two, repeats, fresh)
+    w2 = _seconds([*two, "--workers", "2"], repeats, fresh)
+    fresh()
+    n = len(open_drive(raw, drives[0]).select_frames()[0])
+    speed = [
+        {
+            "case": f"selfodom-data build kitti, 2 drives x {n} frames",
+            "workers=1 s": w1,
+            "workers=2 s": w2,
+            "speed-up": w1 / w2,
+            "cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 0,
+        }
+    ]
+    return rows, speed
+
+
 def stage_row(name: str, res, wall: float, floor: float, n: int, cpu: float) -> dict:
     st = res.stages
     per = {k: 1e3 * v / n for k, v in st.items()}
@@ -135,16 +206,17 @@ def main() -> None:
     ap.add_argument("--real-root", type=Path, default=REAL)
     ap.add_argument("--long", type=int, default=160, help="frames per sequence of the workers comparison")
     ap.add_argument("--workdir", type=Path, default=None, help="keep the data here (default: a temp dir)")
+    ap.add_argument("--sections", default="inproc,cli,write", help="of inproc (stages, workers), cli, write")
     args = ap.parse_args()
+    sections = set(args.sections.split(","))
     cv2.setNumThreads(1)  # per-core numbers
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench_kitti_"))
-    rows, speed = [], []
+    real = (args.real_root / "2011_09_26" / "calib_cam_to_cam.txt").exists()
+    rows: list[dict] = []
+    speed: list[dict] = []
+    cli: list[dict] = []
+    cli_speed: list[dict] = []
     try:
-        if (args.real_root / "2011_09_26" / "calib_cam_to_cam.txt").exists():
-            drive = "2011_09_26_drive_0052"
-            floor, n = floor_seconds(args.real_root, drive)
-            wall, res, cpu = timed_build(args.real_root, work / "real", [drive])
-            rows.append(stage_row("real 0052 1242x375 -> 832x256", res[0], wall, floor, n, cpu))
         from selfodom_data.synth.kitti import write_kitti_raw
 
         syn = work / "synth"
@@ -153,62 +225,77 @@ def main() -> None:
             t0 = time.perf_counter()
             write_kitti_raw(syn, drives=drives, n_frames=args.frames, overwrite=True)
             print(f"synthetic drives written in {time.perf_counter() - t0:.1f} s")
-        floor, n = floor_seconds(syn, drives[0])
-        wall, res, cpu = timed_build(syn, work / "s1", drives[:1])
-        rows.append(stage_row("synthetic 1242x375 -> 832x256", res[0], wall, floor, n, cpu))
-        with format2_codecs():
-            wall, res, cpu = timed_build(syn, work / "s2", drives[:1])
-        rows.append(stage_row("  the same, format 2 (no chunk crc32c)", res[0], wall, floor, n, cpu))
-        w1, _, _ = timed_build(syn, work / "w1", drives, workers=1)
-        w2, _, _ = timed_build(syn, work / "w2", drives, workers=2)
-        speed.append(
-            {
-                "case": f"2 synthetic sequences x {n} frames",
-                "workers=1 s": w1,
-                "workers=2 s": w2,
-                "speed-up": w1 / w2,
-                "cpus": os.cpu_count() or 0,
-            }
-        )
-        if (args.real_root / "2011_09_26" / "calib_cam_to_cam.txt").exists():
-            long_drives = ["2011_09_26_drive_0152", "2011_09_26_drive_0153"]
-            raw = make_long_raw(work / "long", args.real_root, args.long, long_drives)
-            floor, n = floor_seconds(raw, long_drives[0])
-            wall, res, cpu = timed_build(raw, work / "l0", long_drives[:1])
-            rows.append(stage_row(f"real frames x {n} (3 blocks of 64)", res[0], wall, floor, n, cpu))
-            w1, _, _ = timed_build(raw, work / "l1", long_drives, workers=1)
-            w2, _, _ = timed_build(raw, work / "l2", long_drives, workers=2)
-            speed.append(
-                {
-                    "case": f"2 real-frame sequences x {args.long} frames",
-                    "workers=1 s": w1,
-                    "workers=2 s": w2,
-                    "speed-up": w1 / w2,
-                    "cpus": os.cpu_count() or 0,
-                }
-            )
+        if "inproc" in sections:
+            rows, speed = inproc_rows(args, work, syn, drives, real)
+        if "cli" in sections:
+            long = None
+            if real:
+                long = (make_long_raw(work / "long", args.real_root, 400, ["2011_09_26_drive_0154"]),
+                        "2011_09_26_drive_0154")  # fmt: skip
+            cli, cli_speed = cli_rows(syn, drives, work, long=long)
     finally:
         if args.workdir is None:
             shutil.rmtree(work, ignore_errors=True)
-    print_table(
-        rows,
-        "Build vs decode floor (one process, reader/main/writer threads overlap; best of 2; "
-        "stage ms per frame summed over threads; CPU = process CPU time)",
-    )
-    print_table(speed, "--workers 2 vs 1 (wall clock incl. process start, best of 2)")
-    if (args.real_root / "2011_09_26" / "calib_cam_to_cam.txt").exists():
-        import sys
-
+    if rows:
+        print_table(
+            rows,
+            "Build vs decode floor (one process, reader/main/writer threads overlap; best of 2; "
+            "stage ms per frame summed over threads; CPU = process CPU time)",
+        )
+        print_table(speed, "--workers 2 vs 1 in one process (wall clock incl. worker start, best of 2)")
+    if cli:
+        print_table(cli, "The command as users run it (fresh process, best of 3) vs the decode floor")
+        print_table(cli_speed, "--workers 2 vs 1 through the command (best of 3)")
+    if real and "write" in sections:
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         from shard_codecs import frames, write_paths
 
         tmp = Path(tempfile.mkdtemp(prefix="bench_write_"))
         try:
-            rows = write_paths(frames(args.real_root, 64, tmp), tmp)
+            wrows = write_paths(frames(args.real_root, 64, tmp), tmp)
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
-        print_table(rows, "Write path of one real frame at 832x256 (image + lidar_depth), ms, one thread")
+        print_table(wrows, "Write path of one real frame at 832x256 (image + lidar_depth), ms, one thread")
     print(f"\nnumpy {np.__version__}, opencv {cv2.__version__}")
+
+
+def inproc_rows(
+    args: argparse.Namespace, work: Path, syn: Path, drives: list[str], real: bool
+) -> tuple[list[dict], list[dict]]:
+    """Stage rows of the in-process build (real sample, synthetic, format 2, 160 real frames) and the
+    ``workers`` comparison in one process."""
+    rows, speed = [], []
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 0
+    if real:
+        drive = "2011_09_26_drive_0052"
+        floor, n = floor_seconds(args.real_root, drive)
+        wall, res, cpu = timed_build(args.real_root, work / "real", [drive])
+        rows.append(stage_row("real 0052 1242x375 -> 832x256", res[0], wall, floor, n, cpu))
+    floor, n = floor_seconds(syn, drives[0])
+    wall, res, cpu = timed_build(syn, work / "s1", drives[:1])
+    rows.append(stage_row("synthetic 1242x375 -> 832x256", res[0], wall, floor, n, cpu))
+    with format2_codecs():
+        wall, res, cpu = timed_build(syn, work / "s2", drives[:1])
+    rows.append(stage_row("  the same, format 2 (no chunk crc32c)", res[0], wall, floor, n, cpu))
+    w1, _, _ = timed_build(syn, work / "w1", drives, workers=1)
+    w2, _, _ = timed_build(syn, work / "w2", drives, workers=2)
+    speed.append(
+        {"case": f"2 synthetic sequences x {n} frames", "workers=1 s": w1, "workers=2 s": w2,
+         "speed-up": w1 / w2, "cpus": cpus}
+    )  # fmt: skip
+    if real:
+        long_drives = ["2011_09_26_drive_0152", "2011_09_26_drive_0153"]
+        raw = make_long_raw(work / "long", args.real_root, args.long, long_drives)
+        floor, n = floor_seconds(raw, long_drives[0])
+        wall, res, cpu = timed_build(raw, work / "l0", long_drives[:1])
+        rows.append(stage_row(f"real frames x {n} (3 blocks of 64)", res[0], wall, floor, n, cpu))
+        w1, _, _ = timed_build(raw, work / "l1", long_drives, workers=1)
+        w2, _, _ = timed_build(raw, work / "l2", long_drives, workers=2)
+        speed.append(
+            {"case": f"2 real-frame sequences x {args.long} frames", "workers=1 s": w1, "workers=2 s": w2,
+             "speed-up": w1 / w2, "cpus": cpus}
+        )  # fmt: skip
+    return rows, speed
 
 
 if __name__ == "__main__":

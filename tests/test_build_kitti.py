@@ -194,6 +194,30 @@ def test_byte_identical_rebuild_and_workers(kitti_raw_sample, tmp_path):
         zarr.config.set({"codec_pipeline.path": old})
 
 
+def test_serial_worker_writes_the_same_bytes_and_reports_every_stage(kitti_raw_sample, tmp_path):
+    """A worker with one core builds serially (threads=1): the same store as the three-thread pipeline;
+    both report the dataset's own stages (projection, resize) beside read+decode and write."""
+    from selfodom_data.build.runner import threads_per_worker
+
+    raw = make_raw(tmp_path / "raw", kitti_raw_sample, [DRIVE], n=3)
+    cv2_threads = cv2.getNumThreads()
+    jobs = {}
+    for name, threads in (("piped", 3), ("serial", 1)):
+        job = SequenceJob(
+            sequence=DRIVE, drive=DRIVE, split="train", start=None, end=None, raw_root=str(raw),
+            out=str(tmp_path / name), width=208, height=64, window=3, stride=1, imu_samples=11,
+        )  # fmt: skip
+        jobs[name] = run_job(job, threads=threads)
+        assert jobs[name].status == "built", jobs[name].error
+        st = jobs[name].stages
+        assert {"read_decode", "projection", "resize", "write"} <= set(st)
+        assert min(st[k] for k in ("read_decode", "projection", "resize", "write")) > 0, st
+    assert tree(tmp_path / "piped" / "kitti") == tree(tmp_path / "serial" / "kitti")
+    assert cv2.getNumThreads() == cv2_threads  # the build held OpenCV at one thread, then restored it
+    assert [threads_per_worker(w, 2) for w in (1, 2, 3)] == [3, 1, 1]
+    assert [threads_per_worker(w, 16) for w in (1, 2, 8, 9)] == [3, 3, 3, 1]
+
+
 # ----------------------------------------------------------------------------- atomicity and resume
 def test_crash_mid_build_leaves_no_store_and_rerun_completes(kitti_raw_sample, tmp_path, monkeypatch):
     from selfodom_data import shards

@@ -140,3 +140,29 @@ def test_open_drive_frames_with_every_sensor(kitti_raw_sample):
     # a metadata-only drive (timestamps, no data/ payload) is a clear error
     with pytest.raises(DriveNotFoundError, match="no frame in .* has every sensor"):
         open_drive(kitti_raw_sample, "2011_09_26_drive_0001").select_frames()
+
+
+def test_oxts_folder_parse_names_the_bad_file(tmp_path):
+    """The one-pass parse of an OXTS folder equals the per-file reader, and a bad file is still named."""
+    from selfodom_data.datasets.kitti.reader import OxtsError, read_oxts_dir, read_oxts_file
+
+    rng = np.random.default_rng(0)
+    rows = rng.normal(size=(5, 30))
+    d = tmp_path / "data"
+    d.mkdir()
+    for i, r in enumerate(rows):
+        (d / f"{i:010d}.txt").write_text(" ".join(f"{x:.17g}" for x in r) + "\n")
+    nums, got = read_oxts_dir(d)
+    np.testing.assert_array_equal(nums, np.arange(5))
+    np.testing.assert_array_equal(got, [read_oxts_file(p) for p in sorted(d.glob("*.txt"))])
+    np.testing.assert_array_equal(got, rows)
+    bad = d / "0000000003.txt"
+    bad.write_text(" ".join(["nan"] + ["1"] * 29))
+    with pytest.raises(OxtsError, match=r"0000000003\.txt: OXTS line has non-finite values"):
+        read_oxts_dir(d)
+    bad.write_text(" ".join(["1"] * 29))
+    with pytest.raises(OxtsError, match=r"0000000003\.txt: OXTS line has 29 numbers, expected 30"):
+        read_oxts_dir(d)
+    bad.write_text(" ".join(["1"] * 15) + "\n" + " ".join(["1"] * 15))
+    with pytest.raises(OxtsError, match=r"0000000003\.txt: OXTS file has 2 non-empty lines"):
+        read_oxts_dir(d)

@@ -17,13 +17,14 @@ and raises the error of a single failed sequence (or :class:`BuildError` for sev
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import pickle
 import time
 import warnings
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,6 +59,7 @@ from .progress import NullReporter, ProgressHub, Reporter, print_summary, render
 
 log = logging.getLogger(__name__)
 
+PIPELINE_THREADS = 3  # reader, the calling thread, writer (see write_sequence)
 READ_AHEAD = 4  # frames decoded ahead of the main thread
 WRITE_BEHIND = 8  # frames waiting for the writer thread at most
 
@@ -146,25 +148,28 @@ class SequenceResult:
 _NOISE = (DeprecationWarning, PendingDeprecationWarning, FutureWarning, ImportWarning, ResourceWarning)
 
 
-def build_sequence(job: Job, reporter: Reporter) -> SequenceResult:
+def build_sequence(job: Job, reporter: Reporter, threads: int = PIPELINE_THREADS) -> SequenceResult:
     """Build one store: the job's dataset opens the sequence, :func:`write_sequence` writes it."""
     plan = get_dataset(job.dataset).open_sequence(job)
-    return write_sequence(job, plan, reporter)
+    return write_sequence(job, plan, reporter, threads)
 
 
-def write_sequence(job: Job, plan: SequencePlan, reporter: Reporter) -> SequenceResult:
+def write_sequence(
+    job: Job, plan: SequencePlan, reporter: Reporter, threads: int = PIPELINE_THREADS
+) -> SequenceResult:
     """Write the store of one planned sequence (see the module docstring) and commit it.
 
-    Three stages overlap: a reader thread runs ``plan.read_frame`` for the next frames, the calling thread
-    ``plan.make_frame``, a writer thread compresses each finished frame at once (the shard writer streams:
-    a shard file is written when its last frame is in), so the build ends one frame after the last
-    decode. The bytes do not depend on timing or order: the same as a serial build. The executors sit
-    inside the ShardWriter block: on an error they finish before it cleans up.
+    With ``threads >= 2`` three stages overlap: a reader thread runs ``plan.read_frame`` for the next
+    frames, the calling thread ``plan.make_frame``, a writer thread compresses each finished frame at once
+    (the shard writer streams: a shard file is written when its last frame is in), so the build ends one
+    frame after the last decode. With ``threads == 1`` (a worker process that has one core of its own) the
+    three run in turn in the calling thread: no thread hand-offs competing for that core. The bytes do not
+    depend on timing, order or threads: the same as a serial build. The executors sit inside the
+    ShardWriter block: on an error they finish before it cleans up. OpenCV's own thread pool is held at
+    one thread meanwhile (the stages are the parallelism: measured, ``benchmarks/build_kitti.py``).
     """
     res = SequenceResult(job.dataset, job.sequence, job.split, warnings=list(plan.warnings))
-    st = dict(plan.stages)
-    st.setdefault("read_decode", 0.0)
-    st.setdefault("write", 0.0)
+    st: dict[str, float] = {"read_decode": 0.0, "write": 0.0}
     n = int(plan.n_frames)
     try:
         reporter.start(n, desc=plan.desc or f"{job.dataset} {job.sequence}")
@@ -179,6 +184,7 @@ def write_sequence(job: Job, plan: SequencePlan, reporter: Reporter) -> Sequence
             return time.perf_counter() - t
 
         with (
+            _opencv_threads(1),
             ShardWriter(
                 job.out,
                 job.dataset,
@@ -191,24 +197,16 @@ def write_sequence(job: Job, plan: SequencePlan, reporter: Reporter) -> Sequence
                 attrs=plan.attrs,
                 overwrite=job.overwrite,
             ) as wr,
-            ThreadPoolExecutor(1, thread_name_prefix=f"{job.dataset}-read") as reader,
-            ThreadPoolExecutor(1, thread_name_prefix=f"{job.dataset}-write") as writer,
         ):
-            reads: dict[int, Future] = {}
-            writes: deque[Future] = deque()
-            for k in range(n):
-                for j in range(k, min(n, k + READ_AHEAD)):
-                    if j not in reads:
-                        reads[j] = reader.submit(read_frame, j)
-                raw, dt = reads.pop(k).result()
-                st["read_decode"] += dt
-                img, dep = plan.make_frame(k, raw)
-                while len(writes) >= WRITE_BEHIND:  # bounded memory: wait for the oldest frame's write
-                    st["write"] += writes.popleft().result()
-                writes.append(writer.submit(write_frame, k, img, dep))
-                reporter.update(1)
-            while writes:
-                st["write"] += writes.popleft().result()
+            if threads <= 1:
+                for k in range(n):
+                    raw, dt = read_frame(k)
+                    st["read_decode"] += dt
+                    img, dep = plan.make_frame(k, raw)
+                    st["write"] += write_frame(k, img, dep)
+                    reporter.update(1)
+            else:
+                _pipelined(n, plan, reporter, read_frame, write_frame, st)
             t0 = time.perf_counter()
             extra = dict(plan.finish(wr.lidar_returns)) if plan.finish is not None else {}
             wr.write_arrays(**{k: plan.table[k] for k in TABLE_ARRAYS})
@@ -224,11 +222,69 @@ def write_sequence(job: Job, plan: SequencePlan, reporter: Reporter) -> Sequence
         plan.after_commit(final)
     res.frames, res.windows, res.path = n, int(len(plan.table["window_start"])), str(final)
     res.info = dict(plan.info)
-    res.stages = st
+    res.stages = {**plan.stages, **st}  # the dataset's own stages, read now: it adds to them per frame
     return res
 
 
-def run_job(job: Job, reporter: Reporter | None = None) -> SequenceResult:
+def _pipelined(
+    n: int,
+    plan: SequencePlan,
+    reporter: Reporter,
+    read_frame: Any,
+    write_frame: Any,
+    st: dict[str, float],
+) -> None:
+    """Frames 0..n-1 through the reader thread, the calling thread and the writer thread (overlapped)."""
+    with (
+        ThreadPoolExecutor(1, thread_name_prefix="build-read") as reader,
+        ThreadPoolExecutor(1, thread_name_prefix="build-write") as writer,
+    ):
+        reads: dict[int, Future] = {}
+        writes: deque[Future] = deque()
+        for k in range(n):
+            for j in range(k, min(n, k + READ_AHEAD)):
+                if j not in reads:
+                    reads[j] = reader.submit(read_frame, j)
+            raw, dt = reads.pop(k).result()
+            st["read_decode"] += dt
+            img, dep = plan.make_frame(k, raw)
+            while len(writes) >= WRITE_BEHIND:  # bounded memory: wait for the oldest frame's write
+                st["write"] += writes.popleft().result()
+            writes.append(writer.submit(write_frame, k, img, dep))
+            reporter.update(1)
+        while writes:
+            st["write"] += writes.popleft().result()
+
+
+@contextlib.contextmanager
+def _opencv_threads(n: int) -> Iterator[None]:
+    """Hold OpenCV's thread pool at ``n`` threads inside the block (restored after)."""
+    import cv2
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(n)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask, e.g. a SLURM or taskset limit; else the count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1
+
+
+def threads_per_worker(workers: int, cpus: int) -> int:
+    """Pipeline threads of each of ``workers`` sequence processes on ``cpus`` CPUs: the three-stage
+    pipeline (:data:`PIPELINE_THREADS`) where every worker has at least two CPUs, else serial (1), so the
+    processes never ask for more threads than there are cores."""
+    return PIPELINE_THREADS if cpus >= 2 * max(1, workers) else 1
+
+
+def run_job(job: Job, reporter: Reporter | None = None, threads: int = PIPELINE_THREADS) -> SequenceResult:
     """Build one sequence; never raises for bad input (the result carries the error and the exception).
 
     Warnings raised while building are re-emitted and listed in ``result.warnings``."""
@@ -236,7 +292,7 @@ def run_job(job: Job, reporter: Reporter | None = None) -> SequenceResult:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            res = build_sequence(job, reporter or NullReporter())
+            res = build_sequence(job, reporter or NullReporter(), threads)
             res.status = "built"
         except Exception as e:  # noqa: BLE001 - reported per sequence, re-raised by run_build
             res = SequenceResult(job.dataset, job.sequence, job.split, warnings=list(job.notes))
@@ -324,8 +380,12 @@ def run_build(
             else:
                 from concurrent.futures import ProcessPoolExecutor
 
+                threads = threads_per_worker(workers, usable_cpus())
+                log.info("%d worker processes, %d pipeline thread(s) each", workers, threads)
                 with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init) as ex:
-                    futs = {i: ex.submit(run_job, jobs[i], hub.reporter(jobs[i].sequence)) for i in todo}
+                    futs = {
+                        i: ex.submit(run_job, jobs[i], hub.reporter(jobs[i].sequence), threads) for i in todo
+                    }
                     for i, fut in futs.items():
                         results[i] = fut.result()
         rebuild_index(out)  # parallel commits may race on index.json; the final scan is authoritative
