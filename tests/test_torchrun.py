@@ -1,9 +1,8 @@
 """torchrun beyond one node on this machine (gloo, CPU, tiny sizes): two ``torchrun --nnodes 2
 --nproc-per-node 1`` agents meeting at a c10d rendezvous on 127.0.0.1 train exactly as ``--nnodes 1
---nproc-per-node 2`` does (the same losses, step by step, the same weights).
-
-Elastic restarts (``--max-restarts``) are not covered: tried here, the restarted group's gloo
-connectFullMesh was refused on both agents (docs/training.md)."""
+--nproc-per-node 2`` does (the same losses, step by step, the same weights); with ``--max-restarts 1`` a
+rank killed (SIGKILL) mid-epoch restarts the group, which resumes from the last checkpoint and ends with
+the same step count, losses and weights as the run that was never interrupted."""
 
 from __future__ import annotations
 
@@ -27,11 +26,18 @@ SCRIPT = textwrap.dedent("""
 
     shards, out, res_dir = sys.argv[1], sys.argv[2], sys.argv[3]
     rank = int(os.environ["RANK"])
+    attempt = int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0"))
+    kill_at = int(os.environ.get("SELFODOM_TEST_KILL_AT", "0"))  # rank 1 of the first attempt dies there
     cfg = Config(shards=shards, out=out, stage="depth-pretrain", window=3, batch_size=1, epoch_size=4,
                  epochs_depth_pretrain=2, workers=0, pose_hidden=16, log_every=1, progress=False,
                  export=False, threads=1, val_fraction=0, tensorboard=False, imagenet_weights="none")
-    res = train(cfg)
-    json.dump({"rank": rank, "steps": res.steps, "group_rank": os.environ["GROUP_RANK"]},
+
+    def on_step(step):
+        if kill_at and attempt == 0 and rank == 1 and step == kill_at:
+            os.kill(os.getpid(), 9)
+
+    res = train(cfg, on_step=on_step)
+    json.dump({"rank": rank, "steps": res.steps, "group_rank": os.environ["GROUP_RANK"], "attempt": attempt},
               open(os.path.join(res_dir, f"rank{rank}.json"), "w"))
 """)
 
@@ -42,9 +48,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def env() -> dict[str, str]:
+def env(**extra: str) -> dict[str, str]:
     repo = str(Path(__file__).resolve().parent.parent)
-    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": repo}
+    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": repo, **extra}
 
 
 def torchrun(*args: str) -> list[str]:
@@ -64,6 +70,11 @@ def losses(run: Path) -> list[tuple[int, float]]:
     return [(r["step"], r["loss"]) for r in recs if r["event"] == "step"]
 
 
+def last_losses(run: Path) -> list[tuple[int, float]]:
+    """One loss per step, the last one logged (a restarted run logs the steps after its checkpoint again)."""
+    return sorted(dict(losses(run)).items())
+
+
 def weights(run: Path) -> dict[str, torch.Tensor]:
     c = torch.load(run / "checkpoints" / "last.pt", map_location="cpu", weights_only=True)
     return {
@@ -77,12 +88,16 @@ def same_weights(a: Path, b: Path) -> bool:
     return wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
 
 
-def two_agents(port: int, argv: list[str]) -> list[subprocess.Popen]:
+def two_agents(port: int, argv: list[str], environ: dict[str, str] | None = None) -> list[subprocess.Popen]:
     common = ["--nnodes=2", "--nproc-per-node=1", "--rdzv-backend=c10d", f"--rdzv-endpoint=127.0.0.1:{port}"]
     common += ["--rdzv-id=selfodom-test", "--local-addr=127.0.0.1"]
     return [
         subprocess.Popen(
-            torchrun(*common, *argv), env=env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+            torchrun(*common, *argv),
+            env=environ or env(),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
         )
         for _ in range(2)
     ]
@@ -118,4 +133,28 @@ def test_two_nodes_train_like_two_processes_on_one_node(shards, one_node, tmp_pa
     assert sorted(r["group_rank"] for r in ranks) == ["0", "1"]  # one rank on each node (agent)
     assert [r["steps"] for r in ranks] == [4, 4]
     assert losses(out) == losses(one_node)  # step by step, bit for bit
+    assert same_weights(out, one_node)
+
+
+@pytest.mark.parametrize("nodes", [1, 2])
+def test_elastic_restart_resumes_from_the_last_checkpoint(shards, one_node, tmp_path, nodes):
+    """--max-restarts 1: rank 1 is killed (SIGKILL) at step 3, mid-epoch 2; torchrun restarts the group (on
+    two nodes the other agent restarts for the membership change), the trainer sees the restart and resumes
+    from the checkpoint of step 2 by itself (the script sets no resume), and the run finishes like the run
+    that never failed."""
+    out, res, argv = job(tmp_path, shards, f"elastic{nodes}")
+    kill = env(SELFODOM_TEST_KILL_AT="3")
+    if nodes == 1:
+        args = ["--nnodes=1", "--nproc-per-node=2", "--max-restarts=1", "--master-addr=127.0.0.1"]
+        args += [f"--master-port={free_port()}"]
+        p = subprocess.run(torchrun(*args, *argv), env=kill, capture_output=True, text=True, timeout=900)
+        assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
+    else:
+        finish(two_agents(free_port(), ["--max-restarts=1", *argv], environ=kill))
+    ranks = [json.loads((res / f"rank{r}.json").read_text()) for r in (0, 1)]
+    assert [r["steps"] for r in ranks] == [4, 4]  # the uninterrupted step count
+    assert max(r["attempt"] for r in ranks) == 1  # the failed rank's agent restarted once
+    steps = [s for s, _ in losses(out)]
+    assert steps[:2] == [1, 2] and steps[-2:] == [3, 4] and len(steps) >= 4  # steps after step 2 ran again
+    assert last_losses(out) == losses(one_node)  # bit for bit
     assert same_weights(out, one_node)

@@ -30,6 +30,7 @@ class DistInfo:
     rank: int = 0
     world: int = 1
     local_rank: int = 0
+    start: int = 1  # which start of the process group this is (> 1: torchrun restarted it)
 
     @property
     def enabled(self) -> bool:
@@ -45,11 +46,38 @@ def setup_distributed(use_cuda: bool) -> DistInfo:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world <= 1:
         return DistInfo()
+    start = 1
     if not dist.is_initialized():
-        dist.init_process_group(backend="nccl" if use_cuda else "gloo", init_method="env://")
+        backend = "nccl" if use_cuda else "gloo"
+        if "TORCHELASTIC_RUN_ID" in os.environ:  # under torchrun: restarts reuse the agent's store
+            rank = int(os.environ["RANK"])
+            store, start = _start_store(rank)
+            dist.init_process_group(backend=backend, store=store, rank=rank, world_size=world)
+        else:
+            dist.init_process_group(backend=backend, init_method="env://")
     return DistInfo(
-        rank=dist.get_rank(), world=dist.get_world_size(), local_rank=int(os.environ.get("LOCAL_RANK", "0"))
+        rank=dist.get_rank(),
+        world=dist.get_world_size(),
+        local_rank=int(os.environ.get("LOCAL_RANK", "0")),
+        start=start,
     )
+
+
+def _start_store(rank: int) -> tuple[dist.Store, int]:
+    """torchrun's env:// store under a key prefix of this start of the group (``selfodom/start_K``).
+
+    torchrun keeps its store across restarts, so a restarted group would read the first start's gloo
+    addresses (ranks that are gone: "connectFullMesh ... Connection refused"). Every rank counts its own
+    starts on that store; torchrun starts every rank once per round (a failed worker's restart and the
+    other nodes' membership-change restarts alike), so the K of a round is the same on every rank without
+    any exchange (``TORCHELASTIC_RESTART_COUNT`` is not: a node that only saw a peer fail keeps its count).
+    Returns the prefixed store and K (the trainer resumes when K > 1).
+    """
+    from torch.distributed.rendezvous import rendezvous
+
+    store, _, _ = next(rendezvous("env://"))
+    k = int(store.add(f"selfodom/starts/rank{rank}", 1))
+    return dist.PrefixStore(f"selfodom/start_{k}", store), k
 
 
 def wants_cuda(cfg: Config) -> bool:
