@@ -30,6 +30,22 @@ TRAIN = """
 import os, signal, sys
 from selfodom_model.training import checkpoint as ck
 kill_at = int(os.environ.get("KILL_AT_SAVE", "0"))  # kill -9 halfway through writing this checkpoint
+full_at = int(os.environ.get("ENOSPC_AT_SAVE", "0"))  # the disk is full halfway through this checkpoint
+if full_at:
+    import errno
+    real_save, real_write, saves = ck.save_checkpoint, ck._File.write, []
+
+    def half_then_full(self, b):
+        real_write(self, bytes(b)[: max(1, len(b) // 2)])
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    def save(obj, path):
+        saves.append(path)
+        if len(saves) == full_at:
+            ck._File.write = half_then_full
+        return real_save(obj, path)
+
+    ck.save_checkpoint = save
 if kill_at:
     real_save, real_write, saves = ck.save_checkpoint, ck._File.write, []
 
@@ -161,6 +177,46 @@ def test_efbig_during_a_label_pass_keeps_the_old_labels(tmp_path):
     assert ShardStore(store).label_attrs["model_file"] == "affine.ts" and verify_shards(root).clean
 
 
+def test_injected_enospc_during_a_label_pass_keeps_the_old_labels(tmp_path, monkeypatch):
+    from label_fixtures import Affine, save
+    from typer.testing import CliRunner
+    from zarr.storage import _local
+
+    from selfodom_data.cli import app
+
+    root = tmp_path / "sh"
+    make_shards(root, {"a": "train"}, n_frames=70, height=64, width=96)  # labelled (synthetic truth)
+    store = root / "kitti" / "a.zarr"
+    old = {p.relative_to(store).as_posix(): sha(p) for p in (store / "labels").rglob("*") if p.is_file()}
+    model = save(Affine(), tmp_path / "affine.ts")
+    label = ["label", str(root), "--depth-model", str(model), "--overwrite", "--no-progress"]
+    label += ["--min-points", "10"]
+    real, calls = _local._put, []
+
+    def full(path, value, *a, **kw):  # zarr's local-store write: the disk fills at the first depth chunk
+        if "pseudo_depth" in str(path) and "zarr.json" not in str(path):
+            calls.append(path)
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(path, value, *a, **kw)
+
+    monkeypatch.setenv("SELFODOM_LOCK_WAIT", "")
+    monkeypatch.setattr(_local, "_put", full)
+    r = CliRunner().invoke(app, label)
+    assert calls and r.exit_code == 1 and "Traceback" not in r.output, r.output
+    line = r.output.strip().splitlines()[-1]
+    want = f"error: {store / 'labels'}: cannot write the labels (No space left on device"
+    assert line.startswith(want), line
+    assert line.endswith("the store and its previous labels (if any) are intact; free space and relabel")
+    assert ShardStore(store).label_attrs["model"] == "synthetic-truth" and hidden(root) == []
+    assert {
+        p.relative_to(store).as_posix(): sha(p) for p in (store / "labels").rglob("*") if p.is_file()
+    } == old
+    monkeypatch.setattr(_local, "_put", real)
+    r = CliRunner().invoke(app, label)
+    assert r.exit_code == 0, r.output[-2000:]
+    assert ShardStore(store).label_attrs["model_file"] == "affine.ts" and verify_shards(root).clean
+
+
 # -------------------------------------------------------------------------------------- checkpoints
 @pytest.fixture(scope="module")
 def shards(tmp_path_factory) -> Path:
@@ -258,6 +314,27 @@ def test_efbig_while_a_checkpoint_is_written_then_resume(shards, straight, tmp_p
         "intact: free space and rerun with --resume"
     )
     assert sha(last) == before and sorted(p.name for p in last.parent.iterdir()) == names  # no temporary
+    r = run(train_cmd(shards, run_dir, 2, "--resume"))
+    assert r.returncode == 0, r.stderr[-3000:]
+    same_as(straight, last)
+
+
+@pytest.mark.slow
+def test_enospc_while_a_checkpoint_is_written_then_resume(shards, straight, tmp_path):
+    """The disk fills halfway through the second checkpoint: one line, the first checkpoint intact, no
+    temporary left, and --resume ends like the uninterrupted run."""
+    run_dir = tmp_path / "run"
+    r = subprocess.run(
+        train_cmd(shards, run_dir, 2), capture_output=True, text=True, env={**env(), "ENOSPC_AT_SAVE": "2"}
+    )
+    assert r.returncode == 1
+    last = run_dir / "checkpoints" / "last.pt"
+    assert last_line(r) == (
+        f"error: {last}: cannot write the checkpoint (No space left on device (ENOSPC)); the previous "
+        "checkpoint is intact: free space and rerun with --resume"
+    )
+    assert torch.load(last, weights_only=True)["step"] == 2  # the first checkpoint
+    assert not [p for p in last.parent.iterdir() if p.name.startswith(".")]  # no temporary left
     r = run(train_cmd(shards, run_dir, 2, "--resume"))
     assert r.returncode == 0, r.stderr[-3000:]
     same_as(straight, last)
