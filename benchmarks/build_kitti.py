@@ -161,16 +161,13 @@ def cli_rows(
     w2 = _seconds([*two, "--workers", "2"], repeats, fresh)
     fresh()
     n = len(open_drive(raw, drives[0]).select_frames()[0])
-    speed = [
-        {
-            "case": f"selfodom-data build kitti, 2 drives x {n} frames",
-            "workers=1 s": w1,
-            "workers=2 s": w2,
-            "speed-up": w1 / w2,
-            "cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 0,
-        }
-    ]
-    return rows, speed
+    return rows, [speed_row(f"selfodom-data build kitti, 2 drives x {n} frames", w1, w2)]
+
+
+def speed_row(case: str, w1: float, w2: float) -> dict:
+    """One row of the workers comparison (wall seconds with 1 and 2 workers, the usable CPUs)."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 0
+    return {"case": case, "workers=1 s": w1, "workers=2 s": w2, "speed-up": w1 / w2, "cpus": cpus}
 
 
 def stage_row(name: str, res, wall: float, floor: float, n: int, cpu: float) -> dict:
@@ -265,7 +262,6 @@ def inproc_rows(
     """Stage rows of the in-process build (real sample, synthetic, format 2, 160 real frames) and the
     ``workers`` comparison in one process."""
     rows, speed = [], []
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 0
     if real:
         drive = "2011_09_26_drive_0052"
         floor, n = floor_seconds(args.real_root, drive)
@@ -279,10 +275,7 @@ def inproc_rows(
     rows.append(stage_row("  the same, format 2 (no chunk crc32c)", res[0], wall, floor, n, cpu))
     w1, _, _ = timed_build(syn, work / "w1", drives, workers=1)
     w2, _, _ = timed_build(syn, work / "w2", drives, workers=2)
-    speed.append(
-        {"case": f"2 synthetic sequences x {n} frames", "workers=1 s": w1, "workers=2 s": w2,
-         "speed-up": w1 / w2, "cpus": cpus}
-    )  # fmt: skip
+    speed.append(speed_row(f"2 synthetic sequences x {n} frames", w1, w2))
     if real:
         long_drives = ["2011_09_26_drive_0152", "2011_09_26_drive_0153"]
         raw = make_long_raw(work / "long", args.real_root, args.long, long_drives)
@@ -291,10 +284,7 @@ def inproc_rows(
         rows.append(stage_row(f"real frames x {n} (3 blocks of 64)", res[0], wall, floor, n, cpu))
         w1, _, _ = timed_build(raw, work / "l1", long_drives, workers=1)
         w2, _, _ = timed_build(raw, work / "l2", long_drives, workers=2)
-        speed.append(
-            {"case": f"2 real-frame sequences x {args.long} frames", "workers=1 s": w1, "workers=2 s": w2,
-             "speed-up": w1 / w2, "cpus": cpus}
-        )  # fmt: skip
+        speed.append(speed_row(f"2 real-frame sequences x {args.long} frames", w1, w2))
     return rows, speed
 
 

@@ -31,33 +31,21 @@ import os, signal, sys
 from selfodom_model.training import checkpoint as ck
 kill_at = int(os.environ.get("KILL_AT_SAVE", "0"))  # kill -9 halfway through writing this checkpoint
 full_at = int(os.environ.get("ENOSPC_AT_SAVE", "0"))  # the disk is full halfway through this checkpoint
-if full_at:
+if kill_at or full_at:
     import errno
     real_save, real_write, saves = ck.save_checkpoint, ck._File.write, []
 
-    def half_then_full(self, b):
+    def half_then_fail(self, b):
         real_write(self, bytes(b)[: max(1, len(b) // 2)])
+        self.flush()
+        if kill_at:
+            os.kill(os.getpid(), signal.SIGKILL)
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     def save(obj, path):
         saves.append(path)
-        if len(saves) == full_at:
-            ck._File.write = half_then_full
-        return real_save(obj, path)
-
-    ck.save_checkpoint = save
-if kill_at:
-    real_save, real_write, saves = ck.save_checkpoint, ck._File.write, []
-
-    def half_then_kill(self, b):
-        real_write(self, bytes(b)[: max(1, len(b) // 2)])
-        self.flush()
-        os.kill(os.getpid(), signal.SIGKILL)
-
-    def save(obj, path):
-        saves.append(path)
-        if len(saves) == kill_at:
-            ck._File.write = half_then_kill
+        if len(saves) == (kill_at or full_at):
+            ck._File.write = half_then_fail
         return real_save(obj, path)
 
     ck.save_checkpoint = save
