@@ -31,6 +31,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "depth_anchor_w1": {**_PAPER_LR, "fine_scale_anchor": "depth", "fine_anchor_weight": 1.0},
     "pose_anchor": {**_PAPER_LR, "fine_scale_anchor": "pose", "fine_anchor_weight": 0.1},
     "old_default": {"lr_fine": 1e-6, "fine_pose_warmup": 64, "fine_scale_anchor": "none"},
+    # the paper's fine stage with the fresh DepthNet as built (no median from the labels): its final eps
+    # shows the scale passing from the PoseNet to the DepthNet (the paper's eps table)
+    "paper_init": {**_PAPER_LR, "fine_scale_anchor": "none", "fine_depth_init": "paper"},
 }
 
 
