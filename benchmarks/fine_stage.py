@@ -129,6 +129,32 @@ def table(results: dict[str, dict[str, Any]], split: str) -> str:
     return "\n".join(rows)
 
 
+def curve_table(results: dict[str, dict[str, Any]], split: str) -> str:
+    """Every evaluation of the run: ratio against coarse's, t_rel and rotation error per variant."""
+    names = [n for n, r in results.items() if r["curve"]]
+    head = "| step | " + " | ".join(f"{n}: ratio/coarse, t_rel, rot °/frame" for n in names) + " |"
+    rows = [head, "|---|" + "---|" * len(names)]
+    co = {n: results[n]["coarse"][split] for n in names}
+    by_step: dict[int, dict[str, Any]] = {}
+    for n in names:
+        for p in results[n]["curve"]:
+            by_step.setdefault(int(p["step"]), {})[n] = p[split]
+    for step in sorted(by_step):
+        cells = []
+        for n in names:
+            q = by_step[step].get(n)
+            if q is None:
+                cells.append("")
+                continue
+            r = q["motion"]["ratio_median"] / co[n]["motion"]["ratio_median"] - 1
+            cells.append(f"{r:+.1%}, {q['mean']['t_rel']:.1f}, {q['motion']['rot_err_deg_mean']:.3f}")
+        rows.append(f"| {step} | " + " | ".join(cells) + " |")
+    cells = [f"ratio {c['motion']['ratio_median']:.3f}, {c['mean']['t_rel']:.1f}, "
+             f"{c['motion']['rot_err_deg_mean']:.3f}" for c in co.values()]  # fmt: skip
+    rows.append("| coarse | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, default=Path("/tmp/selfodom_paper_tables"))
@@ -147,7 +173,7 @@ def main() -> None:
             continue
         results[n] = run_variant(n, args.out, dataclasses.replace(budget), args.steps)
     for split in ("dev", "report"):
-        print(f"\n## {split}\n\n{table(results, split)}")
+        print(f"\n## {split}\n\n{table(results, split)}\n\n{curve_table(results, split)}")
         print(f"![fine stage]({plot(args.out, results, split).name})")
 
 
