@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
 import shutil
 import subprocess
 import sys
@@ -35,6 +34,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from selfodom_data.build.runner import usable_cpus
 from selfodom_data.datasets.kitti.build import build_kitti
 from selfodom_data.datasets.kitti.reader import open_drive, read_image, read_velodyne
 
@@ -166,8 +166,7 @@ def cli_rows(
 
 def speed_row(case: str, w1: float, w2: float) -> dict:
     """One row of the workers comparison (wall seconds with 1 and 2 workers, the usable CPUs)."""
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 0
-    return {"case": case, "workers=1 s": w1, "workers=2 s": w2, "speed-up": w1 / w2, "cpus": cpus}
+    return {"case": case, "workers=1 s": w1, "workers=2 s": w2, "speed-up": w1 / w2, "cpus": usable_cpus()}
 
 
 def stage_row(name: str, res, wall: float, floor: float, n: int, cpu: float) -> dict:

@@ -180,13 +180,13 @@ class Trainer:
             raise TrainError("no SHARDS folder given")
         check_labels(cfg)  # before anything is written
         leaks = self._check_leakage()
-        # the ImageNet weights of fresh networks (resume and init_from bring their own): resolved before
-        # the run folder exists, so an offline machine without the cached file gets its error first
-        self.run_dir = self._run_dir()
+        self.run_dir = self._run_dir()  # the path only: nothing is created yet
         ckpt_path = self.run_dir / "checkpoints" / "last.pt"
         if self.dist.start > 1 and not cfg.resume and cfg.out and ckpt_path.is_file():
             logger.warning("torchrun restarted the group (start %d): resuming %s", self.dist.start, ckpt_path)
             cfg.resume = True  # an elastic restart continues from the last checkpoint, on every rank alike
+        # the ImageNet weights of fresh networks (resume and init_from bring their own): resolved before
+        # the run folder exists, so an offline machine without the cached file gets its error first
         fresh = not cfg.resume and not cfg.init_from
         imagenet = resolve_imagenet_weights(cfg.imagenet_weights) if fresh else None
         resume_ckpt = self._resume_checkpoint(ckpt_path) if cfg.resume else None
