@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import shutil
 import subprocess
 import sys
@@ -111,14 +112,19 @@ def format2_codecs():
 
 
 def _seconds(cmd: list[str], repeats: int, before: Any = None) -> float:
-    """Best-of-``repeats`` wall seconds of a fresh process running ``cmd`` (``before()`` runs first)."""
+    """Best-of-``repeats`` wall seconds of a fresh process running ``cmd`` (``before()`` runs first), after
+    one untimed run (page cache). Python writes its bytecode as on a user's machine
+    (``PYTHONDONTWRITEBYTECODE`` unset: with it set, an editable install compiles its modules on every run,
+    0.03-0.07 s here)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     best = float("inf")
-    for _ in range(repeats):
+    for i in range(repeats + 1):
         if before is not None:
             before()
         t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        best = min(best, time.perf_counter() - t0)
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        if i:
+            best = min(best, time.perf_counter() - t0)
     return best
 
 
@@ -134,8 +140,9 @@ def cli_rows(
     out = work / "cli"
     fresh = lambda: shutil.rmtree(out, ignore_errors=True)  # noqa: E731
     start = _seconds([py, "-c", "pass"], repeats)
-    mods = "selfodom_data.cli, selfodom_data.datasets.kitti.build, pykitti, cv2, zarr"
-    imports = _seconds([py, "-c", f"import {mods}"], repeats)
+    mods = "selfodom_data.cli, selfodom_data.datasets.kitti.build, cv2, zarr"
+    loader = "from selfodom_data.datasets.kitti.pykitti_raw import raw_loader; raw_loader()"  # as open_drive
+    imports = _seconds([py, "-c", f"import {mods}; {loader}"], repeats)
     rows = []
     for root, drive, what in [(raw, drives[0], "synthetic"), *([(*long, "real frames")] if long else [])]:
         floor, n = floor_seconds(root, drive, repeats)

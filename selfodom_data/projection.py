@@ -61,10 +61,13 @@ def _source_pixels(
     if M.shape not in ((3, 3), (3, 4)):
         raise ValueError(f"projection matrix must be (3,3) or (3,4), got {M.shape}")
     t = M[:, 3] if M.shape[1] == 4 else np.zeros(3)
-    x, y, zc = (pts[:, i].astype(np.float64) for i in range(3))
+    xyz = np.empty((3, len(pts)))
+    xyz[:] = pts[:, :3].T  # one transposing copy to float64 rows (3x faster than three column casts)
+    x, y, zc = xyz
     z = x * M[2, 0] + y * M[2, 1] + zc * M[2, 2] + t[2]  # camera z (elementwise: no BLAS, see _apply)
     front = z > 0
-    x, y, zc, z = x[front], y[front], zc[front], z[front]
+    x, y, zc = xyz[:, front]  # one compaction of the three rows
+    z = z[front]
     off = 1.0 if one_based else 0.0
     col = np.floor((x * M[0, 0] + y * M[0, 1] + zc * M[0, 2] + t[0]) / z + 0.5) - off
     row = np.floor((x * M[1, 0] + y * M[1, 1] + zc * M[1, 2] + t[1]) / z + 0.5) - off

@@ -95,17 +95,21 @@ def test_thread_choice_from_usable_cpus_and_load():
 def test_usable_cpus_follow_affinity_and_cgroup_quota(tmp_path, monkeypatch):
     import os
 
+    from selfodom_data import cpus
+    from selfodom_data.build import runner
     from selfodom_model.training import threads as th
 
     n = len(os.sched_getaffinity(0))
-    assert 1 <= th.usable_cpus() <= n
+    assert 1 <= cpus.usable_cpus() <= n
     (tmp_path / "cpu.max").write_text("150000 100000\n")
-    assert th._cgroup_quota(tmp_path) == 1.5
+    assert cpus.cgroup_quota(tmp_path) == 1.5
     (tmp_path / "cpu.max").write_text("max 100000\n")
-    assert th._cgroup_quota(tmp_path) is None
-    monkeypatch.setattr(th, "_cgroup_quota", lambda: 1.5)
+    assert cpus.cgroup_quota(tmp_path) is None
+    monkeypatch.setattr(cpus, "cgroup_quota", lambda: 1.5)
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3})
-    assert th.usable_cpus() == 2  # a 1.5-CPU quota caps 4 usable CPUs at 2
+    assert cpus.usable_cpus() == 2  # a 1.5-CPU quota caps 4 usable CPUs at 2
+    # one count for both halves: the build's workers and the trainer's threads see the quota alike
+    assert runner.usable_cpus is th.usable_cpus is cpus.usable_cpus
 
 
 def test_trainer_sets_and_records_the_chosen_threads(tmp_path):

@@ -195,13 +195,14 @@ def test_model_package_does_not_import_readers():
 
 
 # ------------------------------------------------------------------------------------- the house rule
-DATA_SIDE_ALLOWED = ("selfodom_data.shards", "selfodom_data.geometry")
+DATA_SIDE_ALLOWED = ("selfodom_data.shards", "selfodom_data.geometry", "selfodom_data.cpus")
 READERS = ("pykitti", "h5py", "open3d", "cv2")
 
 
 def forbidden_imports(source: str, where: str = "<source>") -> list[str]:
     """Imports in ``source`` that break the house rule: any reader library, or anything of the data side
-    other than ``selfodom_data.shards`` and ``selfodom_data.geometry`` (and their submodules)."""
+    other than ``selfodom_data.shards``, ``selfodom_data.geometry`` (and their submodules) and
+    ``selfodom_data.cpus``."""
     bad = []
     for node in ast.walk(ast.parse(source, filename=where)):
         if isinstance(node, ast.Import):

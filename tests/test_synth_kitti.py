@@ -295,3 +295,27 @@ def test_cli(tmp_path):
     assert r.exit_code == 0 and "skipped" in r.output, r.output
     r = CliRunner().invoke(app, [*args[:4], "3", *args[5:]])
     assert r.exit_code == 1 and "already exists" in r.output
+
+
+def test_open_drive_loads_pykitti_raw_without_pandas(synth):
+    """The reader takes pykitti's raw loader without the package ``__init__`` (which pulls pandas through
+    ``pykitti.tracking``: 0.2-0.4 s of every build's start); a later ``import pykitti`` is the full package
+    with the same class, and the file lists equal pykitti's own."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from selfodom_data.datasets.kitti.reader import open_drive\n"
+        f"d = open_drive({str(synth)!r}, {DRIVE!r})\n"
+        "assert 'pandas' not in sys.modules and 'pykitti.tracking' not in sys.modules\n"
+        "import pykitti, pykitti.raw\n"
+        "assert 'pandas' in sys.modules and pykitti.tracking.__name__ == 'tracking'\n"
+        "assert pykitti.raw is sys.modules['pykitti.raw'].raw\n"
+        f"ds = pykitti.raw({str(synth)!r}, {DATE!r}, '9001')\n"
+        "assert [str(p) for p in d.image_files.values()] == ds.cam2_files\n"
+        "assert [str(p) for p in d.velo_files.values()] == ds.velo_files\n"
+        "print('ok')\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr

@@ -2,7 +2,8 @@
 --nproc-per-node 1`` agents meeting at a c10d rendezvous on 127.0.0.1 train exactly as ``--nnodes 1
 --nproc-per-node 2`` does (the same losses, step by step, the same weights); with ``--max-restarts 1`` a
 rank killed (SIGKILL) mid-epoch restarts the group, which resumes from the last checkpoint and ends with
-the same step count, losses and weights as the run that was never interrupted."""
+the same step count, losses and weights as the run that was never interrupted; killed before the first
+checkpoint, the group starts the run again."""
 
 from __future__ import annotations
 
@@ -156,5 +157,22 @@ def test_elastic_restart_resumes_from_the_last_checkpoint(shards, one_node, tmp_
     assert max(r["attempt"] for r in ranks) == 1  # the failed rank's agent restarted once
     steps = [s for s, _ in losses(out)]
     assert steps[:2] == [1, 2] and steps[-2:] == [3, 4] and len(steps) >= 4  # steps after step 2 ran again
+    assert last_losses(out) == losses(one_node)  # bit for bit
+    assert same_weights(out, one_node)
+
+
+def test_elastic_restart_before_the_first_checkpoint_starts_over(shards, one_node, tmp_path):
+    """Rank 1 killed at step 1, before the first checkpoint (end of epoch 1, step 2): the restarted group
+    finds a run folder without ``last.pt`` and starts the run again from the beginning (nothing to resume is
+    not an error here), ending like the run that never failed."""
+    out, res, argv = job(tmp_path, shards, "elastic_early")
+    args = ["--nnodes=1", "--nproc-per-node=2", "--max-restarts=1", "--master-addr=127.0.0.1"]
+    args += [f"--master-port={free_port()}"]
+    kill = env(SELFODOM_TEST_KILL_AT="1")
+    p = subprocess.run(torchrun(*args, *argv), env=kill, capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
+    ranks = [json.loads((res / f"rank{r}.json").read_text()) for r in (0, 1)]
+    assert [r["steps"] for r in ranks] == [4, 4] and max(r["attempt"] for r in ranks) == 1
+    assert not (out / "checkpoints" / "last.pt.tmp").exists()
     assert last_losses(out) == losses(one_node)  # bit for bit
     assert same_weights(out, one_node)

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from selfodom_data.cpus import usable_cpus
 from selfodom_data.datasets import get_dataset
 from selfodom_data.datasets.base import TABLE_ARRAYS, SequencePlan
 from selfodom_data.shards import (
@@ -267,14 +268,6 @@ def _opencv_threads(n: int) -> Iterator[None]:
         yield
     finally:
         cv2.setNumThreads(before)
-
-
-def usable_cpus() -> int:
-    """CPUs this process may run on (its affinity mask, e.g. a SLURM or taskset limit; else the count)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # not Linux
-        return os.cpu_count() or 1
 
 
 def threads_per_worker(workers: int, cpus: int) -> int:

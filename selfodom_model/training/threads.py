@@ -11,43 +11,13 @@ processes of this machine, and leaves out what other processes keep busy (the 1-
 from __future__ import annotations
 
 import logging
-import math
 import os
-from pathlib import Path
+
+from selfodom_data.cpus import usable_cpus
 
 __all__ = ["choose_threads", "usable_cpus", "machine_load", "set_torch_threads"]
 
 logger = logging.getLogger(__name__)
-
-
-def _cgroup_quota(root: Path = Path("/sys/fs/cgroup")) -> float | None:
-    """CPUs granted by a cgroup quota (v2 ``cpu.max``, v1 ``cpu.cfs_quota_us``), None without one."""
-    try:
-        quota, period = (root / "cpu.max").read_text().split()[:2]
-        if quota != "max":
-            return int(quota) / int(period)
-        return None
-    except (OSError, ValueError):
-        pass
-    try:
-        q = int((root / "cpu" / "cpu.cfs_quota_us").read_text())
-        p = int((root / "cpu" / "cpu.cfs_period_us").read_text())
-        return q / p if q > 0 and p > 0 else None
-    except (OSError, ValueError):
-        return None
-
-
-def usable_cpus() -> int:
-    """CPUs this process may run on: ``os.sched_getaffinity`` (``os.cpu_count`` where the platform has no
-    affinity), capped by a cgroup CPU quota (a container's ``--cpus``); at least 1."""
-    try:
-        n = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        n = os.cpu_count() or 1
-    quota = _cgroup_quota()
-    if quota is not None:
-        n = min(n, max(1, math.ceil(quota)))
-    return max(1, n)
 
 
 def machine_load() -> float:

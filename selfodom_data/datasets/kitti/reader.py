@@ -480,7 +480,7 @@ class RawDrive:
 
 def open_drive(raw_root: str | Path, name: str, camera: str = "image_02") -> RawDrive:
     """Open and check a raw drive (``2011_09_26_drive_0052``): calibration, file lists, clocks, OXTS."""
-    import pykitti
+    from .pykitti_raw import raw_loader
 
     ref = DriveRef(Path(raw_root), normalize_drive_name(name))
     if not ref.sync_dir.is_dir():
@@ -500,7 +500,7 @@ def open_drive(raw_root: str | Path, name: str, camera: str = "image_02") -> Raw
     oxts_files = sorted((ref.sync_dir / "oxts" / "data").glob("*.txt"))
     oxts_frames, oxts = read_oxts_dir(ref.sync_dir / "oxts" / "data", [str(f) for f in oxts_files])
     try:  # the layout through pykitti (its parsers only see files checked above)
-        ds = pykitti.raw(str(ref.root), ref.date, ref.number, dataset="sync")
+        ds = raw_loader()(str(ref.root), ref.date, ref.number, dataset="sync")
     except Exception as e:  # noqa: BLE001 - pykitti raises bare ValueError/KeyError without file names
         raise KittiInputError(
             f"{ref.sync_dir}: pykitti cannot read the drive ({type(e).__name__}: {e})"
