@@ -126,6 +126,46 @@ def test_every_dataset_has_its_build_command(name):
     assert r.exit_code == 0, r.output
 
 
+SHARED_BUILD_OPTIONS = [
+    "--depth-model",
+    "--label-batch-size",
+    "--label-eps-mode",
+    "--label-min-points",
+    "--label-device",
+    "--label-output",
+    "--workers",
+    "--overwrite",
+    "--progress",
+    "--allow-leakage",
+    "--manifest",
+]
+
+
+def test_every_build_command_ends_with_the_shared_options_and_hands_them_on(tmp_path, monkeypatch):
+    """The shared options are declared once (``commands/build_options.py``): every ``build <dataset>``
+    lists them last, in one order, and a command hands them to its builder unchanged."""
+    import typer
+    from typer.testing import CliRunner
+
+    from selfodom_data.cli import app
+    from selfodom_data.datasets.kitti import build as kitti_build
+
+    group = typer.main.get_command(app).commands["build"]  # type: ignore[attr-defined]
+    for name in NAMES:
+        opts = [p.opts[0] for p in group.commands[name].params if p.opts[0].startswith("--")]
+        assert opts[-len(SHARED_BUILD_OPTIONS) :] == SHARED_BUILD_OPTIONS, name
+    seen: dict = {}
+    monkeypatch.setattr(kitti_build, "build_kitti", lambda *a, **kw: seen.update(kw))
+    args = ["build", "kitti", str(tmp_path), "--out", str(tmp_path / "s"), "--drive", "2011_09_26_drive_0052"]
+    args += ["--workers", "3", "--overwrite", "--no-progress", "--label-min-points", "7", "--allow-leakage"]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    got = (seen["workers"], seen["overwrite"], seen["progress"], seen["allow_leakage"])
+    assert got == (3, True, False, True)
+    assert seen["label_kwargs"]["min_points"] == 7 and seen["depth_model"] is None
+    assert seen["manifest"].section("kitti") and seen["drives"] == ["2011_09_26_drive_0052"]
+
+
 def test_default_pipeline_comes_from_the_shards_not_from_names(tmp_path):
     from label_fixtures import make_store
 

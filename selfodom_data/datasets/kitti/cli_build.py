@@ -6,21 +6,12 @@ from pathlib import Path
 
 import typer
 
-from selfodom_data.cli import build_app, fail
-from selfodom_data.commands import MANIFEST_OPTION, label_kwargs, manifest_or_fail
-from selfodom_data.commands.label import (
-    ALLOW_LEAKAGE_OPTION,
-    EPS_HELP,
-    MODEL_HELP,
-    OUTPUT_HELP,
-    Device,
-    EpsMode,
-    Output,
-    build_reported,
-)
+from selfodom_data.cli import fail
+from selfodom_data.commands.build_options import BuildRun, build_command
+from selfodom_data.commands.label import build_reported
 
 
-@build_app.command("kitti")
+@build_command("kitti")
 def build_kitti_cmd(
     raw_root: Path = typer.Argument(..., help="KITTI raw root: <date>/<date>_drive_NNNN_sync/ folders."),
     out: Path = typer.Option(..., "--out", "-o", help="Shard root (SHARDS/kitti/<seq>.zarr + index.json)."),
@@ -50,19 +41,8 @@ def build_kitti_cmd(
         None,
         help="Folder with the official odometry poses/XX.txt (cam0) used as ground truth instead of OXTS.",
     ),
-    workers: int = typer.Option(1, help="Sequences built at once, one process each."),
-    overwrite: bool = typer.Option(False, help="Rebuild sequences that are already complete."),
-    depth_model: Path = typer.Option(
-        None, "--depth-model", help=MODEL_HELP + " Labels every store after building."
-    ),
-    label_batch_size: int = typer.Option(8, help="Batch size of the labelling pass."),
-    label_eps_mode: EpsMode = typer.Option(EpsMode.frame, help="Labelling: " + EPS_HELP),
-    label_min_points: int = typer.Option(200, help="Labelling: fewer LIDAR pixels -> sequence median."),
-    label_device: Device = typer.Option(Device.cpu, help="Labelling device."),
-    label_output: Output | None = typer.Option(None, help="Labelling: " + OUTPUT_HELP),
-    progress: bool = typer.Option(True, help="Show progress bars."),
-    allow_leakage: bool = ALLOW_LEAKAGE_OPTION,
-    manifest: Path = MANIFEST_OPTION,
+    *,
+    run: BuildRun,
 ) -> None:
     """Build windowed zarr shards from KITTI raw drives (images, LIDAR depth, IMU, poses)."""
     from selfodom_data.build import BuildError
@@ -72,7 +52,6 @@ def build_kitti_cmd(
 
     if split is not None and not drive:
         fail("--split applies to --drive stores; the manifest sets the split of odometry sequences")
-    mf = manifest_or_fail(manifest)
     hint = None if sequence or drive else (lambda: _drive_hint(raw_root))
     with build_reported((KittiInputError, BuildError, ShardError, FileExistsError), hint):
         build_kitti(
@@ -86,15 +65,7 @@ def build_kitti_cmd(
             window=window,
             imu_samples=imu_samples,
             odometry_poses=odometry_poses,
-            workers=workers,
-            overwrite=overwrite,
-            depth_model=depth_model,
-            progress=progress,
-            label_kwargs=label_kwargs(
-                label_batch_size, label_eps_mode, label_min_points, label_device, label_output
-            ),
-            manifest=mf,
-            allow_leakage=allow_leakage,
+            **run.kwargs(),
         )
 
 

@@ -7,18 +7,8 @@ from pathlib import Path
 
 import typer
 
-from selfodom_data.cli import build_app
-from selfodom_data.commands import MANIFEST_OPTION, label_kwargs, manifest_or_fail
-from selfodom_data.commands.label import (
-    ALLOW_LEAKAGE_OPTION,
-    EPS_HELP,
-    MODEL_HELP,
-    OUTPUT_HELP,
-    Device,
-    EpsMode,
-    Output,
-    build_reported,
-)
+from selfodom_data.commands.build_options import BuildRun, build_command
+from selfodom_data.commands.label import build_reported
 
 
 class PoseSource(StrEnum):
@@ -47,7 +37,7 @@ class Clock(StrEnum):
     depth = "depth"
 
 
-@build_app.command("mvsec")
+@build_command("mvsec")
 def build_mvsec_cmd(
     root: Path = typer.Argument(
         ...,
@@ -90,19 +80,8 @@ def build_mvsec_cmd(
         None, "--imu", help="davis/left/imu (1 kHz) or visensor/imu (200 Hz) (default: the camera's own)."
     ),
     all_frames: bool = typer.Option(False, "--all-frames", help="Do not trim to the manifest frame range."),
-    depth_model: Path = typer.Option(
-        None, "--depth-model", help=MODEL_HELP + " Labels every store after building."
-    ),
-    label_batch_size: int = typer.Option(8, help="Batch size of the labelling pass."),
-    label_eps_mode: EpsMode = typer.Option(EpsMode.frame, help="Labelling: " + EPS_HELP),
-    label_min_points: int = typer.Option(200, help="Labelling: fewer LIDAR pixels -> sequence median."),
-    label_device: Device = typer.Option(Device.cpu, help="Labelling device."),
-    label_output: Output | None = typer.Option(None, help="Labelling: " + OUTPUT_HELP),
-    workers: int = typer.Option(1, help="Sequences built at once, one process each."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Rebuild sequences that are already complete."),
-    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars."),
-    allow_leakage: bool = ALLOW_LEAKAGE_OPTION,
-    manifest: Path = MANIFEST_OPTION,
+    *,
+    run: BuildRun,
 ) -> None:
     """Build windowed zarr shards from MVSEC HDF5 files (rectified DAVIS-left or VI-Sensor-left grey,
     lidar depth at the frame time, IMU, poses)."""
@@ -111,7 +90,6 @@ def build_mvsec_cmd(
     from selfodom_data.datasets.mvsec.reader import MvsecError
     from selfodom_data.shards import ShardError
 
-    mf = manifest_or_fail(manifest)
     with build_reported((MvsecError, BuildError, ShardError, FileExistsError, ValueError)):
         build_mvsec(
             root,
@@ -130,13 +108,5 @@ def build_mvsec_cmd(
             if lidar_source == LidarSource.depth
             else "scans",
             frames="all" if all_frames else "manifest",
-            depth_model=depth_model,
-            overwrite=overwrite,
-            workers=workers,
-            progress=progress,
-            label_kwargs=label_kwargs(
-                label_batch_size, label_eps_mode, label_min_points, label_device, label_output
-            ),
-            manifest=mf,
-            allow_leakage=allow_leakage,
+            **run.kwargs(),
         )
