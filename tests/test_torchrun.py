@@ -49,9 +49,22 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+_TMP: list[Path] = []  # the folder of this module's temporary files (torchrun's log folders among them)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _torchrun_tmp(tmp_path_factory):
+    """torchrun writes a ``torchelastic_*`` log folder per agent into TMPDIR and leaves it: keep them in
+    pytest's temporary tree (cleaned by pytest) instead of /tmp."""
+    _TMP[:] = [tmp_path_factory.mktemp("tmpdir")]
+    yield
+    _TMP.clear()
+
+
 def env(**extra: str) -> dict[str, str]:
     repo = str(Path(__file__).resolve().parent.parent)
-    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": repo, **extra}
+    tmp = {"TMPDIR": str(_TMP[0])} if _TMP else {}
+    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": repo, **tmp, **extra}
 
 
 def torchrun(*args: str) -> list[str]:
