@@ -122,6 +122,14 @@ def finish(procs: list[subprocess.Popen]) -> None:
     assert [p.returncode for p in procs] == [0] * len(procs), "\n----\n".join(o[-4000:] for o in outs)
 
 
+def elastic_one_node(argv: list[str], environ: dict[str, str]) -> None:
+    """One node x 2 processes with ``--max-restarts 1``; the run must end with exit status 0."""
+    args = ["--nnodes=1", "--nproc-per-node=2", "--max-restarts=1", "--master-addr=127.0.0.1"]
+    args += [f"--master-port={free_port()}"]
+    p = subprocess.run(torchrun(*args, *argv), env=environ, capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
+
+
 @pytest.fixture(scope="module")
 def shards(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("torchrun") / "shards"
@@ -159,10 +167,7 @@ def test_elastic_restart_resumes_from_the_last_checkpoint(shards, one_node, tmp_
     out, res, argv = job(tmp_path, shards, f"elastic{nodes}")
     kill = env(SELFODOM_TEST_KILL_AT="3")
     if nodes == 1:
-        args = ["--nnodes=1", "--nproc-per-node=2", "--max-restarts=1", "--master-addr=127.0.0.1"]
-        args += [f"--master-port={free_port()}"]
-        p = subprocess.run(torchrun(*args, *argv), env=kill, capture_output=True, text=True, timeout=900)
-        assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
+        elastic_one_node(argv, kill)
     else:
         finish(two_agents(free_port(), ["--max-restarts=1", *argv], environ=kill))
     ranks = [json.loads((res / f"rank{r}.json").read_text()) for r in (0, 1)]
@@ -179,13 +184,9 @@ def test_elastic_restart_before_the_first_checkpoint_starts_over(shards, one_nod
     finds a run folder without ``last.pt`` and starts the run again from the beginning (nothing to resume is
     not an error here), ending like the run that never failed."""
     out, res, argv = job(tmp_path, shards, "elastic_early")
-    args = ["--nnodes=1", "--nproc-per-node=2", "--max-restarts=1", "--master-addr=127.0.0.1"]
-    args += [f"--master-port={free_port()}"]
-    kill = env(SELFODOM_TEST_KILL_AT="1")
-    p = subprocess.run(torchrun(*args, *argv), env=kill, capture_output=True, text=True, timeout=900)
-    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
+    elastic_one_node(argv, env(SELFODOM_TEST_KILL_AT="1"))
     ranks = [json.loads((res / f"rank{r}.json").read_text()) for r in (0, 1)]
     assert [r["steps"] for r in ranks] == [4, 4] and max(r["attempt"] for r in ranks) == 1
-    assert not (out / "checkpoints" / "last.pt.tmp").exists()
+    assert list((out / "checkpoints").glob(".*.tmp-*")) == []  # no half-written checkpoint left
     assert last_losses(out) == losses(one_node)  # bit for bit
     assert same_weights(out, one_node)
