@@ -1,6 +1,6 @@
 """pykitti's raw-drive loader without the rest of the package (the build's start-up cost).
 
-``pykitti/__init__.py`` (0.3.1) imports its ``tracking`` loader, which imports pandas: 0.2-0.4 s of every
+``pykitti/__init__.py`` (0.3.1) imports its ``tracking`` loader, which imports pandas: 0.27-0.55 s of every
 ``build kitti`` start, for a loader the toolkit never uses. :func:`raw_loader` imports ``pykitti.raw`` (and
 the ``pykitti.utils`` it needs) under a package object that is never executed, then takes that object out
 of ``sys.modules``: the submodules are pykitti's own, unchanged, and a later ``import pykitti`` runs the
