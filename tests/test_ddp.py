@@ -46,7 +46,7 @@ def test_torchrun_two_processes_gloo(tmp_path):
     script.write_text(SCRIPT)
     out, res_dir = tmp_path / "run", tmp_path / "res"
     res_dir.mkdir()
-    env = dict(os.environ, OMP_NUM_THREADS="1")
+    env = dict(os.environ, OMP_NUM_THREADS="1", TMPDIR=str(tmp_path))  # torchrun leaves a log folder there
     cmd = [
         sys.executable,
         "-m",
